@@ -1,0 +1,1 @@
+"""The body layer: joint tables, rotations, coordinate frames, kinematics, body shapes."""

@@ -1,0 +1,72 @@
+"""The SMPL 24-joint tree and the joint sets Fast Inertial Poser uses.
+
+Every other module takes joint indices, names and sensor sites from here, so the tables
+exist exactly once. Indices and sets follow the FIP paper and its reference code
+(see ``shared/docs/fip-reference.md``).
+"""
+
+from __future__ import annotations
+
+JOINT_NAMES: tuple[str, ...] = (
+    "pelvis", "L_hip", "R_hip", "spine1", "L_knee", "R_knee", "spine2", "L_ankle",
+    "R_ankle", "spine3", "L_foot", "R_foot", "neck", "L_collar", "R_collar", "head",
+    "L_shoulder", "R_shoulder", "L_elbow", "R_elbow", "L_wrist", "R_wrist", "L_hand",
+    "R_hand",
+)
+PARENTS: tuple[int, ...] = (
+    -1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21,
+)
+NUM_JOINTS = 24
+JOINT_INDEX: dict[str, int] = {name: i for i, name in enumerate(JOINT_NAMES)}
+
+# The 15 rotations the network regresses; the others come from the pelvis sensor (0) or
+# are identity in the local frame (ankles' children, wrists, hands).
+REGRESSED_JOINTS: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19)
+IGNORED_JOINTS: tuple[int, ...] = (7, 8, 10, 11, 20, 21, 22, 23)
+# The 19 joints whose positions are supervised; also the rows of the 19x3 T-pose skeleton.
+POSITION_JOINTS: tuple[int, ...] = (
+    1, 2, 3, 4, 5, 6, 7, 8, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21,
+)
+# Leaves carry a sensor: L_wrist, R_wrist, L_ankle, R_ankle, head (the IMU order, less pelvis).
+LEAF_JOINTS: tuple[int, ...] = (20, 21, 7, 8, 15)
+UPPER_POSITION_JOINTS: tuple[int, ...] = (3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21)
+LOWER_POSITION_JOINTS: tuple[int, ...] = (1, 2, 4, 5, 7, 8)
+# SIP: the global angle error of the hips and shoulders.
+SIP_JOINTS: tuple[int, ...] = (1, 2, 16, 17)
+
+# The six IMU sites in FIP's order. ``segment`` is the joint whose global rotation is the
+# sensor's orientation; ``distal`` the joint the sensor sits near; ``fraction`` how far along
+# segment -> distal the sensor is mounted (near the wrist / ankle, as the peers' vertices),
+# ``surface`` an outward offset in the segment's T-pose frame (metres), so the sensor is on
+# the skin, not the bone.
+SENSOR_SITES: tuple[str, ...] = (
+    "left_forearm", "right_forearm", "left_shank", "right_shank", "head", "pelvis",
+)
+SENSOR_SEGMENT: tuple[int, ...] = (18, 19, 4, 5, 15, 0)
+SENSOR_DISTAL: tuple[int, ...] = (20, 21, 7, 8, 15, 0)
+SENSOR_FRACTION: tuple[float, ...] = (0.85, 0.85, 0.85, 0.85, 0.0, 0.0)
+SENSOR_SURFACE: tuple[tuple[float, float, float], ...] = (
+    (0.0, 0.03, 0.0),    # back of the left forearm
+    (0.0, 0.03, 0.0),    # back of the right forearm
+    (0.0, 0.0, 0.05),    # front of the left shin
+    (0.0, 0.0, 0.05),    # front of the right shin
+    (0.0, 0.10, 0.06),   # forehead, above the head joint
+    (0.0, 0.0, -0.10),   # lower back, behind the pelvis joint
+)
+ROOT_SENSOR = 5  # pelvis is the last sensor
+NUM_SENSORS = 6
+SENSOR_INDEX: dict[str, int] = {name: i for i, name in enumerate(SENSOR_SITES)}
+
+
+def children(parent: int) -> list[int]:
+    """Direct children of a joint."""
+    return [j for j, p in enumerate(PARENTS) if p == parent]
+
+
+def skeleton_parent(j: int) -> int:
+    """The joint a row of the 19x3 skeleton is measured from.
+
+    FIP's skeleton h0 stores, for each position joint, its T-pose offset from its parent,
+    except hips and spine1 (1, 2, 3), which are measured from the root.
+    """
+    return 0 if j in (1, 2, 3) else PARENTS[j]

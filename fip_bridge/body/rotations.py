@@ -1,0 +1,209 @@
+"""Rotation representations and conversions, batched over leading dimensions (torch).
+
+The one convention used everywhere in fip-bridge:
+
+- A rotation matrix ``R`` acts on column vectors, ``v_parent = R @ v_child``; a joint's
+  global rotation maps its local frame to the world frame.
+- Quaternions are ``(w, x, y, z)`` (scalar first) unless a function name says ``xyzw``;
+  ``q`` and ``-q`` are the same rotation and conversions return ``w >= 0``.
+- Axis-angle is the rotation vector ``axis * angle`` (radians).
+- 6D is the first two columns of the matrix, ``[R[:, 0], R[:, 1]]`` concatenated
+  (Zhou et al.); decoding re-orthonormalises with Gram-Schmidt.
+- Euler angles follow BVH: an ``order`` such as ``"ZXY"`` means ``R = Rz @ Rx @ Ry``
+  (intrinsic rotations applied in the listed order).
+"""
+
+from __future__ import annotations
+
+import torch
+
+Tensor = torch.Tensor
+_EPS = 1e-8
+
+
+# -- quaternions -------------------------------------------------------------------------
+
+def quat_normalize(q: Tensor) -> Tensor:
+    return q / q.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+
+
+def quat_canonical(q: Tensor) -> Tensor:
+    """The hemisphere representative with ``w >= 0``."""
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
+def quat_mul(a: Tensor, b: Tensor) -> Tensor:
+    """Hamilton product ``a * b`` (apply ``b`` first, then ``a``)."""
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack((
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ), dim=-1)
+
+
+def quat_conjugate(q: Tensor) -> Tensor:
+    return q * q.new_tensor([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_rotate(q: Tensor, v: Tensor) -> Tensor:
+    """Rotate vectors ``v`` (..., 3) by unit quaternions ``q`` (..., 4)."""
+    w, u = q[..., :1], q[..., 1:]
+    t = 2.0 * torch.cross(u, v, dim=-1)
+    return v + w * t + torch.cross(u, t, dim=-1)
+
+
+def wxyz_to_xyzw(q: Tensor) -> Tensor:
+    return torch.cat((q[..., 1:], q[..., :1]), dim=-1)
+
+
+def xyzw_to_wxyz(q: Tensor) -> Tensor:
+    return torch.cat((q[..., 3:], q[..., :3]), dim=-1)
+
+
+def quat_to_matrix(q: Tensor) -> Tensor:
+    w, x, y, z = quat_normalize(q).unbind(-1)
+    r = torch.stack((
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ), dim=-1)
+    return r.reshape(q.shape[:-1] + (3, 3))
+
+
+def matrix_to_quat(m: Tensor) -> Tensor:
+    """Robust for every rotation: picks the largest of the four candidate pivots."""
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    # 4*w^2, 4*x^2, 4*y^2, 4*z^2
+    sq = torch.stack((1 + m00 + m11 + m22, 1 + m00 - m11 - m22,
+                      1 - m00 + m11 - m22, 1 - m00 - m11 + m22), dim=-1)
+    r = torch.sqrt(sq.clamp_min(0.0)).clamp_min(_EPS)  # 2*|component|
+    cand = torch.stack((
+        torch.stack((r[..., 0] ** 2, m21 - m12, m02 - m20, m10 - m01), -1) / (2 * r[..., 0:1]),
+        torch.stack((m21 - m12, r[..., 1] ** 2, m01 + m10, m02 + m20), -1) / (2 * r[..., 1:2]),
+        torch.stack((m02 - m20, m01 + m10, r[..., 2] ** 2, m12 + m21), -1) / (2 * r[..., 2:3]),
+        torch.stack((m10 - m01, m02 + m20, m12 + m21, r[..., 3] ** 2), -1) / (2 * r[..., 3:4]),
+    ), dim=-2)
+    best = sq.argmax(dim=-1, keepdim=True)
+    q = torch.gather(cand, -2, best[..., None].expand(best.shape + (4,))).squeeze(-2)
+    return quat_canonical(quat_normalize(q))
+
+
+def quat_slerp(a: Tensor, b: Tensor, t: Tensor | float) -> Tensor:
+    """Spherical interpolation along the shorter arc; ``t`` broadcasts against ``a[..., :1]``."""
+    t = torch.as_tensor(t, dtype=a.dtype, device=a.device)
+    if t.dim() < a.dim():
+        t = t.reshape(t.shape + (1,) * (a.dim() - t.dim()))
+    dot = (a * b).sum(-1, keepdim=True)
+    b = torch.where(dot < 0, -b, b)
+    dot = dot.abs().clamp(max=1.0)
+    theta = torch.acos(dot)
+    sin = torch.sin(theta)
+    near = sin < 1e-6  # nearly identical: linear interpolation is exact enough
+    wa = torch.where(near, 1 - t, torch.sin((1 - t) * theta) / sin.clamp_min(1e-12))
+    wb = torch.where(near, t, torch.sin(t * theta) / sin.clamp_min(1e-12))
+    return quat_normalize(wa * a + wb * b)
+
+
+# -- axis-angle --------------------------------------------------------------------------
+
+def axis_angle_to_quat(aa: Tensor) -> Tensor:
+    angle = aa.norm(dim=-1, keepdim=True)
+    half = 0.5 * angle
+    # sin(x/2)/x, with its Taylor series near zero so the gradient stays finite
+    small = angle < 1e-4
+    k = torch.where(small, 0.5 - angle ** 2 / 48.0, torch.sin(half) / angle.clamp_min(1e-12))
+    return torch.cat((torch.cos(half), aa * k), dim=-1)
+
+
+def quat_to_axis_angle(q: Tensor) -> Tensor:
+    q = quat_canonical(quat_normalize(q))
+    s = q[..., 1:].norm(dim=-1, keepdim=True)
+    angle = 2.0 * torch.atan2(s, q[..., :1])
+    k = torch.where(s < 1e-6, 2.0 / q[..., :1].clamp_min(_EPS), angle / s.clamp_min(1e-12))
+    return q[..., 1:] * k
+
+
+def axis_angle_to_matrix(aa: Tensor) -> Tensor:
+    return quat_to_matrix(axis_angle_to_quat(aa))
+
+
+def matrix_to_axis_angle(m: Tensor) -> Tensor:
+    return quat_to_axis_angle(matrix_to_quat(m))
+
+
+# -- 6D ----------------------------------------------------------------------------------
+
+def matrix_to_r6d(m: Tensor) -> Tensor:
+    return torch.cat((m[..., :, 0], m[..., :, 1]), dim=-1)
+
+
+def r6d_to_matrix(r6: Tensor) -> Tensor:
+    a, b = r6[..., :3], r6[..., 3:]
+    x = a / a.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+    b = b - (x * b).sum(-1, keepdim=True) * x
+    y = b / b.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+    z = torch.cross(x, y, dim=-1)
+    return torch.stack((x, y, z), dim=-1)
+
+
+# -- Euler (BVH / ASF channel order) -----------------------------------------------------
+
+def _axis_matrix(axis: str, angle: Tensor) -> Tensor:
+    c, s = torch.cos(angle), torch.sin(angle)
+    one, zero = torch.ones_like(angle), torch.zeros_like(angle)
+    rows = {
+        "X": (one, zero, zero, zero, c, -s, zero, s, c),
+        "Y": (c, zero, s, zero, one, zero, -s, zero, c),
+        "Z": (c, -s, zero, s, c, zero, zero, zero, one),
+    }[axis]
+    return torch.stack(rows, dim=-1).reshape(angle.shape + (3, 3))
+
+
+def euler_to_matrix(angles: Tensor, order: str, degrees: bool = True) -> Tensor:
+    """``angles[..., i]`` is the rotation about ``order[i]``; ``R = R_0 @ R_1 @ R_2``."""
+    order = order.upper()
+    if len(order) != angles.shape[-1] or set(order) - set("XYZ"):
+        raise ValueError(f"bad Euler order {order!r} for {angles.shape[-1]} angles")
+    if degrees:
+        angles = torch.deg2rad(angles)
+    out = _axis_matrix(order[0], angles[..., 0])
+    for i in range(1, len(order)):
+        out = out @ _axis_matrix(order[i], angles[..., i])
+    return out
+
+
+# -- matrices ----------------------------------------------------------------------------
+
+def orthonormalize(m: Tensor) -> Tensor:
+    """The nearest rotation matrix (SVD), fixing a reflection if one appears."""
+    u, _, vh = torch.linalg.svd(m)
+    d = torch.det(u @ vh)
+    u = torch.cat((u[..., :2], u[..., 2:] * d[..., None, None]), dim=-1)
+    return u @ vh
+
+
+def rotation_angle(a: Tensor, b: Tensor | None = None) -> Tensor:
+    """Geodesic angle (radians) of ``a`` or between ``a`` and ``b`` (matrices)."""
+    rel = a if b is None else a.transpose(-1, -2) @ b
+    cos = (rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0
+    return torch.acos(cos.clamp(-1.0, 1.0))
+
+
+def rotation_between(u: Tensor, v: Tensor) -> Tensor:
+    """The smallest rotation matrix taking direction ``u`` to direction ``v``."""
+    u = u / u.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+    v = v / v.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+    w = 1.0 + (u * v).sum(-1, keepdim=True)
+    axis = torch.cross(u, v, dim=-1)
+    # antiparallel: rotate by pi about any axis perpendicular to u
+    ortho = torch.cross(u, u.new_tensor([1.0, 0.0, 0.0]).expand_as(u), dim=-1)
+    ortho = torch.where(ortho.norm(dim=-1, keepdim=True) < 1e-6,
+                        torch.cross(u, u.new_tensor([0.0, 1.0, 0.0]).expand_as(u), dim=-1), ortho)
+    anti = w < 1e-6
+    q = torch.where(anti, torch.cat((torch.zeros_like(w), ortho), -1), torch.cat((w, axis), -1))
+    return quat_to_matrix(quat_normalize(q))

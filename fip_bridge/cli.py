@@ -1,0 +1,121 @@
+"""The ``fip-bridge`` command line. Each command imports its layer lazily, so the run-time
+commands never load training-only packages."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+DEFAULT_MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
+
+
+def _default_sources() -> list[str]:
+    if not DEFAULT_MOCAP.is_dir():
+        raise SystemExit(f"no --source given and the open corpus is not at {DEFAULT_MOCAP}")
+    return sorted(str(p) for p in DEFAULT_MOCAP.glob("*.tar.xz"))
+
+
+def _cmd_dataset_build(args) -> int:
+    from .train.dataset import build_dataset
+    summary = build_dataset(args.source or _default_sources(), args.out, bodies=args.bodies,
+                            seed=args.seed, joint_map=args.joint_map, workers=args.workers,
+                            shard_frames=args.shard_frames, progress=not args.quiet,
+                            limit=args.limit)
+    print(json.dumps(summary, indent=2) if args.json else summary["text"])
+    return 0
+
+
+def _cmd_dataset_inspect(args) -> int:
+    from .train.shards import inspect_dataset
+    report = inspect_dataset(args.dir)
+    print(json.dumps(report, indent=2) if args.json else report["text"])
+    return 0
+
+
+def _cmd_bodies_build(args) -> int:
+    from .train.bodies import build_bodies
+    build_bodies(args.n, args.seed, args.out, progress=not args.quiet)
+    return 0
+
+
+def _cmd_motion_check(args) -> int:
+    from .train.fidelity import check_sources
+    report = check_sources(args.source or _default_sources(), joint_map=args.joint_map,
+                           limit=args.limit)
+    print(json.dumps(report, indent=2) if args.json else report["text"])
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from .train.demo import run_demo
+    return run_demo(args.source, args.out)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fip-bridge", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    ds = sub.add_parser("dataset", help="build or inspect a training dataset").add_subparsers(
+        dest="action", required=True)
+    b = ds.add_parser("build", help="import, retarget, synthesise IMUs and write shards")
+    b.add_argument("--source", nargs="+", help="motion files, folders or .tar/.tar.xz archives "
+                   "(default: all of ../shared/mocap)")
+    b.add_argument("--out", required=True, help="output folder")
+    b.add_argument("--bodies", type=int, default=1,
+                   help="body-table bodies paired with each clip, besides the subject's own (default 1)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--joint-map", help="a joint-map JSON for a rig the built-in maps don't know")
+    b.add_argument("--workers", type=int, default=2)
+    b.add_argument("--shard-frames", type=int, default=200_000)
+    b.add_argument("--limit", type=int, help="stop after this many clips (for quick tries)")
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--quiet", action="store_true")
+    b.set_defaults(func=_cmd_dataset_build)
+    i = ds.add_parser("inspect", help="clips, frames, hours, subjects and sanity statistics")
+    i.add_argument("dir")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=_cmd_dataset_inspect)
+
+    bo = sub.add_parser("bodies", help="the body-shape table").add_subparsers(
+        dest="action", required=True)
+    bb = bo.add_parser("build", help="generate the body table with anny (needs the [train] extra)")
+    bb.add_argument("--n", type=int, default=2000)
+    bb.add_argument("--seed", type=int, default=0)
+    bb.add_argument("--out", default=str(Path(__file__).parent / "body" / "data" / "bodies.npz"))
+    bb.add_argument("--quiet", action="store_true")
+    bb.set_defaults(func=_cmd_bodies_build)
+
+    mo = sub.add_parser("motion", help="motion import tools").add_subparsers(
+        dest="action", required=True)
+    mc = mo.add_parser("check", help="retarget fidelity per corpus (joint-position and "
+                       "bone-direction error against the source)")
+    mc.add_argument("--source", nargs="+")
+    mc.add_argument("--joint-map")
+    mc.add_argument("--limit", type=int, help="clips per corpus")
+    mc.add_argument("--json", action="store_true")
+    mc.set_defaults(func=_cmd_motion_check)
+
+    de = sub.add_parser("demo", help="the main job: import a clip, retarget it, synthesise "
+                        "its six IMUs and plot them")
+    de.add_argument("--source", help="a motion file or archive (default: a CMU clip from "
+                    "../shared/mocap)")
+    de.add_argument("--out", default="fip-bridge-demo", help="folder for the plot and summary")
+    de.set_defaults(func=_cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        return 130
+    except (FileNotFoundError, ValueError, KeyError) as e:
+        print(f"fip-bridge: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""FIP's input normalisation: every sensor expressed in the root (pelvis) sensor's frame.
+
+For the five non-root sensors ``i`` (FIP's order, the pelvis ``ROOT_SENSOR`` left out):
+
+    a_i' = R_root^T (a_i - a_root) / acc_scale        R_i' = R_root^T R_i
+
+so the features are invariant to where the performer stands and which way they face; the
+root's own orientation is returned separately (the pose is rotated by it afterwards).
+
+Feature layout, ``(..., 5, 12)``: per sensor ``[a'_x, a'_y, a'_z, R'_00, R'_01, R'_02,
+R'_10, R'_11, R'_12, R'_20, R'_21, R'_22]``, i.e. the acceleration then the rotation
+matrix flattened row-major. Flatten the last two dims for the network's 60 inputs.
+Works on whole clips ``(T, 6, ...)`` and on single frames ``(6, ...)`` alike (any leading
+dims), since the server calls it per frame.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from ..body.joints import NUM_SENSORS, ROOT_SENSOR
+from .synthesis import check_finite
+
+Tensor = torch.Tensor
+
+ACC_SCALE = 30.0  # FIP's reference code divides root-relative accelerations by 30 m/s^2
+FEATURES_PER_SENSOR = 12
+NON_ROOT_SENSORS: tuple[int, ...] = tuple(i for i in range(NUM_SENSORS) if i != ROOT_SENSOR)
+_NON_ROOT = torch.tensor(NON_ROOT_SENSORS)
+
+
+class NormalizedImu(NamedTuple):
+    x: Tensor         # (..., 5, 12) network input, layout in the module docstring
+    root_ori: Tensor  # (..., 3, 3) global orientation of the root sensor
+
+
+def normalize(ori: Tensor, acc: Tensor, acc_scale: float = ACC_SCALE) -> NormalizedImu:
+    """``ori (..., 6, 3, 3)``, ``acc (..., 6, 3)`` (global) -> ``(x (..., 5, 12), R_root)``.
+
+    Raises ValueError on a shape mismatch or a non-finite input (a NaN reaching the
+    recurrent state would poison every later frame).
+    """
+    if ori.dim() < 3 or tuple(ori.shape[-3:]) != (NUM_SENSORS, 3, 3):
+        raise ValueError(f"ori must have shape (..., {NUM_SENSORS}, 3, 3), got {tuple(ori.shape)}")
+    if tuple(acc.shape) != tuple(ori.shape[:-1]):
+        raise ValueError(f"acc must have shape {tuple(ori.shape[:-1])} to match ori, "
+                         f"got {tuple(acc.shape)}")
+    check_finite("ori", ori)
+    check_finite("acc", acc)
+    idx = _NON_ROOT.to(ori.device)
+    root = ori[..., ROOT_SENSOR, :, :]
+    root_t = root.transpose(-1, -2)
+    rel_acc = acc.index_select(-2, idx) - acc[..., ROOT_SENSOR:ROOT_SENSOR + 1, :]
+    a = (root_t[..., None, :, :] @ rel_acc[..., None])[..., 0] / acc_scale
+    r = root_t[..., None, :, :] @ ori.index_select(-3, idx)
+    x = torch.cat((a, r.flatten(-2)), dim=-1)
+    return NormalizedImu(x=x, root_ori=root)

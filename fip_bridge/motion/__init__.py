@@ -1,0 +1,1 @@
+"""The motion layer: importers (BVH, ASF/AMC), retargeting to SMPL-24, resampling."""

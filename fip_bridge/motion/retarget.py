@@ -1,0 +1,296 @@
+"""Retargeting a source skeleton's motion onto the SMPL-24 tree.
+
+Output rotations are SMPL-style: relative to a T-pose, so identity local rotations give the
+T-pose of ``canonical_tpose()``. The method, per SMPL joint ``j``:
+
+1. ``j`` takes the rotation of one source joint (``rs``) and its position from a source
+   joint, an End Site, or a point between two joints (a joint map, ``maps/*.json`` or the
+   user's own file).
+2. A reference pose fixes how each source joint's frame sits in a T-pose: the zero pose
+   (when it is a T-pose, as in CMU) or a standing frame (Bandai, whose bones lie along local
+   X). In that pose the heading is removed and each joint is swung so its bones point along
+   the canonical T-pose directions (one child: the smallest rotation; several: the best fit,
+   Kabsch), which keeps the twist the body really had: ``A_j = S_j @ H^T @ G_rs(ref)``.
+3. Every frame: ``G_j(t) = fix(t) @ G_rs(t) @ A_j^T``, where ``fix`` (the smallest rotation
+   between predicted and actual bone direction) only acts where a source chain between two
+   mapped joints bends.
+
+The subject's own rest skeleton comes out too, with the source's bone lengths, so forward
+kinematics of the result reproduces the source's joint positions (see ``fidelity``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..body import joints as J
+from ..body import kinematics as K
+from ..body import rotations as R
+from .source import SourceMotion
+
+Tensor = torch.Tensor
+_UP = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
+
+# Corpora sharing one rig share one map.
+_CORPUS_MAP = {"bandai-1": "bandai", "bandai-2": "bandai"}
+
+
+@dataclass
+class JointMap:
+    name: str
+    joints: dict            # SMPL joint name -> "src", "src/end", {"between": [a, b], "t": x}, None
+    rest: object = "zero"   # "zero" or {"frame": k}
+    description: str = ""
+
+    @classmethod
+    def load(cls, path: str | Path) -> "JointMap":
+        raw = json.loads(Path(path).read_text())
+        missing = [n for n in J.JOINT_NAMES if n not in raw.get("joints", {})]
+        if missing:
+            raise ValueError(f"{path}: joint map lacks SMPL joints {missing}")
+        if raw["joints"].get("pelvis") in (None, ""):
+            raise ValueError(f"{path}: the pelvis must map to a source joint")
+        return cls(raw.get("name", Path(path).stem), raw["joints"], raw.get("rest", "zero"),
+                   raw.get("description", ""))
+
+    @classmethod
+    def builtin(cls, corpus: str) -> "JointMap":
+        name = _CORPUS_MAP.get(corpus, corpus)
+        ref = resources.files("fip_bridge.motion") / "maps" / f"{name}.json"
+        if not ref.is_file():
+            raise KeyError(f"no built-in joint map for corpus {corpus!r}; pass --joint-map FILE")
+        with resources.as_file(ref) as p:
+            return cls.load(p)
+
+    @classmethod
+    def for_source(cls, src: SourceMotion) -> "JointMap":
+        """The corpus's built-in map, or else the first built-in map whose names the source
+        has (one CMU BVH subject was converted with the ASF's bone names)."""
+        names = [p.stem for p in sorted((Path(__file__).parent / "maps").glob("*.json"))]
+        corpus = _CORPUS_MAP.get(src.meta.get("corpus", ""), src.meta.get("corpus", ""))
+        have = set(src.joint_names)
+        for name in sorted(names, key=lambda n: n != corpus):
+            jmap = cls.builtin(name)
+            if all(_fits(spec, have) for spec in jmap.joints.values()):
+                return jmap
+        raise KeyError(f"{src.path}: no built-in joint map fits its joints "
+                       f"({', '.join(src.joint_names[:8])}, ...); pass --joint-map FILE")
+
+
+def _fits(spec, have: set[str]) -> bool:
+    if spec is None:
+        return True
+    parts = spec["between"] if isinstance(spec, dict) else [spec.split("/")[0]]
+    return all(set(p.split("|")) & have for p in parts)
+
+
+@dataclass
+class Retargeted:
+    """A clip on the SMPL-24 tree in the model frame, at ``fps``."""
+    name: str
+    local_rot: Tensor        # (T, 24, 3, 3) float32, relative to the T-pose
+    root_pos: Tensor         # (T, 3) pelvis position, metres
+    rest_joints: Tensor      # (24, 3) the subject's own T-pose skeleton, pelvis at origin
+    fps: float
+    meta: dict = field(default_factory=dict)
+
+
+_tpose_cache: Tensor | None = None
+
+
+def canonical_tpose() -> Tensor:
+    """Mean T-pose of the shipped body table: the directions all rotations are relative to."""
+    global _tpose_cache
+    if _tpose_cache is None:
+        from ..body.shapes import BodyTable
+        rest = torch.as_tensor(BodyTable.load().rest_joints, dtype=torch.float64).mean(0)
+        _tpose_cache = rest - rest[0]
+    return _tpose_cache
+
+
+def _kabsch(src: Tensor, dst: Tensor) -> Tensor:
+    """Rotations R (...) minimising sum_i |R src_i - dst_i|^2 over vectors (..., N, 3)."""
+    u, _, vh = torch.linalg.svd(src.transpose(-1, -2) @ dst)
+    d = torch.sign(torch.det(vh.transpose(-1, -2) @ u.transpose(-1, -2)))
+    fix = torch.diag_embed(torch.stack((torch.ones_like(d), torch.ones_like(d), d), dim=-1))
+    return vh.transpose(-1, -2) @ fix @ u.transpose(-1, -2)
+
+
+def _heading(pos: Tensor) -> Tensor:
+    """Yaw-only rotation taking +Z to the body's forward (from the hips' left-right line)."""
+    left = pos[J.JOINT_INDEX["L_hip"]] - pos[J.JOINT_INDEX["R_hip"]]
+    fwd = torch.cross(left, _UP, dim=-1)
+    fwd = torch.stack((fwd[0], fwd.new_zeros(()), fwd[2]))
+    fwd = fwd / fwd.norm().clamp_min(1e-9)
+    return torch.stack((torch.cross(_UP, fwd, dim=-1), _UP, fwd), dim=-1)
+
+
+class _Resolver:
+    """Turns a joint map into source indices and per-frame SMPL joint positions."""
+
+    def __init__(self, src: SourceMotion, jmap: JointMap):
+        self.src, self.index = src, {n: i for i, n in enumerate(src.joint_names)}
+        self.rot_src: list[int] = []
+        self.pos_spec: list[tuple] = []
+        for name in J.JOINT_NAMES:
+            spec = jmap.joints[name]
+            if spec is None:
+                self.pos_spec.append(("none",))
+                self.rot_src.append(self.rot_src[J.PARENTS[J.JOINT_INDEX[name]]])
+            elif isinstance(spec, dict):
+                a, b = (self._find(n, jmap) for n in spec["between"])
+                self.pos_spec.append(("between", a, b, float(spec.get("t", 0.5))))
+                self.rot_src.append(a)
+            elif spec.endswith("/end"):
+                s = self._find(spec[:-4], jmap)
+                if s not in src.end_sites or np.linalg.norm(src.end_sites[s]) < 1e-6:
+                    self.pos_spec.append(("none",))
+                else:
+                    self.pos_spec.append(("end", s))
+                self.rot_src.append(s)
+            else:
+                s = self._find(spec, jmap)
+                self.pos_spec.append(("joint", s))
+                self.rot_src.append(s)
+
+    def _find(self, name: str, jmap: JointMap) -> int:
+        for alt in name.split("|"):  # "root|hip": the first name the source has
+            if alt in self.index:
+                return self.index[alt]
+        raise KeyError(f"joint map {jmap.name!r} names {name!r}, which {self.src.path} lacks")
+
+    def positions(self, glob: Tensor, pos: Tensor) -> Tensor:
+        """(T, 24, 3) SMPL joint positions; NaN where the map gives no source point."""
+        out: list[Tensor] = []
+        for spec in self.pos_spec:
+            kind = spec[0]
+            if kind == "joint":
+                out.append(pos[:, spec[1]])
+            elif kind == "end":
+                end = torch.as_tensor(self.src.end_sites[spec[1]], dtype=pos.dtype)
+                out.append(pos[:, spec[1]] + glob[:, spec[1]] @ end)
+            elif kind == "between":
+                out.append(torch.lerp(pos[:, spec[1]], pos[:, spec[2]], spec[3]))
+            else:
+                out.append(torch.full_like(pos[:, 0], float("nan")))
+        return torch.stack(out, dim=1)
+
+    def unmapped(self) -> list[int]:
+        return [j for j, spec in enumerate(self.pos_spec) if spec[0] == "none"]
+
+
+def retarget(src: SourceMotion, jmap: JointMap | None = None) -> tuple[Retargeted, dict]:
+    """Retarget ``src``; returns the clip (at the source rate) and fidelity statistics."""
+    jmap = jmap or JointMap.for_source(src)
+    res = _Resolver(src, jmap)
+    rot = torch.as_tensor(src.local_rot, dtype=torch.float64)
+    trans = torch.as_tensor(src.local_trans, dtype=torch.float64)
+    glob_s, pos_s = _source_fk(rot, trans, src.parents)
+
+    canon, none, rs = canonical_tpose(), res.unmapped(), torch.tensor(res.rot_src)
+    zero = _source_fk(torch.eye(3, dtype=torch.float64).expand(1, len(src.parents), 3, 3),
+                      torch.as_tensor(src.offsets, dtype=torch.float64)[None], src.parents)
+    if isinstance(jmap.rest, dict) and "rotations" in jmap.rest:  # fixed for the rig
+        a = R.quat_to_matrix(torch.tensor(jmap.rest["rotations"], dtype=torch.float64))
+        ref_glob, ref_pos = zero
+    else:  # the zero pose, or one frame of the clip
+        ref_glob, ref_pos = zero if jmap.rest == "zero" else _frame(glob_s, pos_s, jmap.rest["frame"])
+        a = _tpose_frames(res.positions(ref_glob, ref_pos)[0], ref_glob[0, rs], canon, none,
+                          jmap.rest != "zero")
+    ref_smpl = res.positions(ref_glob, ref_pos)[0]
+    leg = lambda p: (p[4] - p[1]).norm() + (p[7] - p[4]).norm()
+    scale = float(leg(ref_smpl) / leg(canon))  # subject / canonical size, for unmapped leaves
+    # the subject's rest skeleton: its reference-pose bones, carried into the T-pose by A
+    to_tpose = a @ ref_glob[0, rs].transpose(-1, -2)
+    rest = torch.zeros(24, 3, dtype=torch.float64)
+    for j in range(1, 24):
+        p = J.PARENTS[j]
+        bone = (canon[j] - canon[p]) * scale if j in none else to_tpose[p] @ (ref_smpl[j] - ref_smpl[p])
+        rest[j] = rest[p] + bone
+
+    # every frame
+    pos_t = res.positions(glob_s, pos_s)
+    glob = glob_s[:, rs] @ a.transpose(-1, -2)
+    for j in range(24):
+        kids = [c for c in J.children(j) if c not in none]
+        if len(kids) == 1:
+            pred = glob[:, j] @ (rest[kids[0]] - rest[j])
+            glob[:, j] = R.rotation_between(pred, pos_t[:, kids[0]] - pos_t[:, j]) @ glob[:, j]
+        elif kids:  # children may ride on different source bones (ASF): best fit per frame
+            glob[:, j] = _kabsch((rest[kids] - rest[j]).expand(len(glob), -1, -1),
+                                 pos_t[:, kids] - pos_t[:, j, None])
+    for j in none:  # leaves with no source point ride on their parent
+        p = J.PARENTS[j]
+        pos_t[:, j] = pos_t[:, p] + glob[:, p] @ (rest[j] - rest[p])
+    local = K.global_to_local(glob)
+    out = Retargeted(src.name, local.float(), pos_t[:, 0].float(), rest.float(), src.fps,
+                     dict(src.meta, joint_map=jmap.name))
+    return out, fidelity(out, pos_t, glob)
+
+
+def _frame(glob: Tensor, pos: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    if not 0 <= int(k) < glob.shape[0]:
+        raise ValueError(f"reference frame {k} is outside the clip's {glob.shape[0]} frames")
+    return glob[int(k):int(k) + 1], pos[int(k):int(k) + 1]
+
+
+def _tpose_frames(ref_smpl: Tensor, ref_rot: Tensor, canon: Tensor, none: list[int],
+                  remove_heading: bool) -> Tensor:
+    """A_j = S_j @ H^T @ G_rs(ref): each source joint's frame in the T-pose, from a
+    reference pose (SMPL joint positions ``ref_smpl`` and the source rotations ``ref_rot``)."""
+    heading = _heading(ref_smpl) if remove_heading else torch.eye(3, dtype=torch.float64)
+    local = (ref_smpl - ref_smpl[0]) @ heading  # heading-free positions
+    unit = lambda x: x / x.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    align = torch.eye(3, dtype=torch.float64).repeat(24, 1, 1)
+    for j in range(24):
+        kids = [c for c in J.children(j) if c not in none]
+        if len(kids) == 1:
+            align[j] = R.rotation_between(local[kids[0]] - local[j], canon[kids[0]] - canon[j])
+        elif kids:
+            align[j] = _kabsch(unit(local[kids] - local[j]), unit(canon[kids] - canon[j]))
+        else:  # no bone to align (head, wrists, hands): keep the parent's relative orientation
+            align[j] = align[J.PARENTS[j]]
+    return align @ heading.T @ ref_rot
+
+
+def rig_rest_rotations(src: SourceMotion, jmap: JointMap, frame: int) -> list[list[float]]:
+    """The T-pose frames A_j of a rig from one standing frame, as quaternions for a joint
+    map's ``"rest": {"rotations": ...}``, so every clip of the rig shares one convention."""
+    res = _Resolver(src, jmap)
+    glob, pos = _source_fk(torch.as_tensor(src.local_rot, dtype=torch.float64),
+                           torch.as_tensor(src.local_trans, dtype=torch.float64), src.parents)
+    g, p = _frame(glob, pos, frame)
+    a = _tpose_frames(res.positions(g, p)[0], g[0, torch.tensor(res.rot_src)], canonical_tpose(),
+                      res.unmapped(), True)
+    return [[round(float(x), 7) for x in q] for q in R.matrix_to_quat(a)]
+
+
+def _source_fk(rot: Tensor, trans: Tensor, parents) -> tuple[Tensor, Tensor]:
+    """FK over the source tree with per-frame translations (BVH position channels)."""
+    glob = K.local_to_global(rot, parents)
+    pos = [trans[:, 0].expand(rot.shape[0], 3)]
+    for j in range(1, len(parents)):
+        p = parents[j]
+        t = trans[:, j] if trans.shape[0] > 1 else trans[0, j].expand(rot.shape[0], 3)
+        pos.append(pos[p] + (glob[:, p] @ t[..., None])[..., 0])
+    return glob, torch.stack(pos, dim=1)
+
+
+def fidelity(clip: Retargeted, src_pos: Tensor, src_glob: Tensor | None = None) -> dict:
+    """Joint-position (m) and bone-direction (deg) errors of the retargeted clip, by FK on
+    its own rest skeleton, against the source's joint positions."""
+    _, pos = K.forward_kinematics(clip.local_rot.double(), clip.rest_joints.double(),
+                                  clip.root_pos.double())
+    err = (pos - src_pos).norm(dim=-1)
+    par = list(J.PARENTS[1:])
+    b_out, b_src = pos[:, 1:] - pos[:, par], src_pos[:, 1:] - src_pos[:, par]
+    cos = torch.nn.functional.cosine_similarity(b_out, b_src, dim=-1).clamp(-1, 1)
+    ang = torch.rad2deg(torch.acos(cos))[:, b_src.norm(dim=-1).amin(0) > 1e-3]  # zero-length bones have no direction
+    return {"pos_mean_m": float(err.mean()), "pos_max_m": float(err.max()),
+            "dir_mean_deg": float(ang.mean()), "dir_max_deg": float(ang.max())}

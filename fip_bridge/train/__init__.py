@@ -1,0 +1,1 @@
+"""The training layer: dataset builder, training, evaluation (imports motion, imu, model)."""

@@ -1,0 +1,250 @@
+"""``fip-bridge dataset build``: motion files -> SMPL-24 clips -> bodies -> virtual IMUs -> shards.
+
+Per clip: import, retarget, resample to 60 Hz; pair it with the subject's own skeleton and
+``bodies`` bodies drawn from the body table; pose each by forward kinematics, synthesise
+the six IMUs, corrupt them (seeded by clip and body) and normalise as FIP does. Clips are
+processed in worker processes; shards are grouped by subject, and the split (by subject,
+so no performer is in two splits) is chosen once every group's size is known.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import re
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..body import kinematics as K
+from ..body import rotations as R
+from ..body.shapes import BodyTable, measurements_from_joints, skeleton_h0
+from ..imu.corruption import CorruptionConfig, corrupt
+from ..imu.normalization import normalize
+from ..imu.synthesis import synthesize_imu
+from ..motion.files import load_motions
+from ..motion.resample import trim_glitches, resample
+from ..motion.retarget import JointMap, retarget
+from ..motion.source import SourceMotion
+from .shards import SPLITS, ShardWriter
+
+SPLIT_FRACTIONS = {"test": 0.12, "val": 0.06}  # of each corpus family's frames
+MIN_FRAMES = 30  # clips shorter than half a second at 60 Hz teach nothing
+
+
+def family(corpus: str) -> str:
+    """Corpora that share performers split together (the CMU conversions share clips)."""
+    return corpus.split("-")[0]
+
+
+def subject_key(meta: dict) -> str:
+    return f"{family(meta.get('corpus', 'custom'))}:{meta.get('subject', 'unknown')}"
+
+
+def _seed(*parts) -> int:
+    return zlib.crc32("/".join(map(str, parts)).encode())
+
+
+def _quat(m: torch.Tensor) -> np.ndarray:
+    return R.matrix_to_quat(m).numpy().astype(np.float32)
+
+
+class ClipProcessor:
+    """Everything one clip needs; built once per worker process."""
+
+    def __init__(self, bodies: int, seed: int, joint_map: str | None):
+        self.table = BodyTable.load()
+        self.bodies, self.seed = bodies, seed
+        self.jmap = JointMap.load(joint_map) if joint_map else None
+        self.corruption = CorruptionConfig()
+
+    def __call__(self, src: SourceMotion) -> tuple[str, list[dict], dict]:
+        clip, fid = retarget(src, self.jmap)
+        clip = resample(trim_glitches(clip))
+        if clip.local_rot.shape[0] < MIN_FRAMES:
+            raise ValueError(f"{src.path}: only {clip.local_rot.shape[0]} frames at 60 Hz")
+        own_rest = clip.rest_joints.double()
+        own_meas = self._own_measurements(own_rest)
+        g = torch.Generator().manual_seed(_seed(self.seed, src.meta.get("corpus"), src.name))
+        picks = torch.randint(len(self.table), (self.bodies,), generator=g).tolist()
+        seqs = [self._sequence(src, clip, -1, own_rest, own_meas, own_rest)]
+        for b in picks:
+            rest = torch.as_tensor(self.table.rest_joints[b], dtype=torch.float64)
+            meas = torch.as_tensor(self.table.measurements[b], dtype=torch.float64)
+            seqs.append(self._sequence(src, clip, b, rest, meas, own_rest))
+        return subject_key(src.meta), seqs, dict(fid, frames=int(clip.local_rot.shape[0]))
+
+    def _own_measurements(self, rest: torch.Tensor) -> torch.Tensor:
+        # mocap files carry no sex: take the nearest table body's by the three lengths
+        meas = measurements_from_joints(rest, torch.tensor(0.0, dtype=rest.dtype))
+        d = np.abs(self.table.measurements[:, 1:] - meas[1:].numpy()).sum(-1)
+        meas[0] = float(self.table.measurements[int(d.argmin()), 0])
+        return meas
+
+    def _sequence(self, src, clip, body: int, rest, meas, own_rest) -> dict:
+        leg = lambda r: (r[4] - r[1]).norm() + (r[7] - r[4]).norm()
+        root = clip.root_pos.double() * (leg(rest) / leg(own_rest))  # a bigger body strides further
+        glob, pos = K.forward_kinematics(clip.local_rot.double(), rest - rest[0], root)
+        glob, pos = glob.float(), pos.float()
+        imu = synthesize_imu(glob, pos)
+        g = torch.Generator().manual_seed(_seed(self.seed, src.meta.get("corpus"), src.name, body))
+        ori, acc = corrupt(imu.ori, imu.acc, self.corruption, g)
+        norm = normalize(ori, acc)
+        return {
+            "seq_clip": src.name, "seq_subject": subject_key(src.meta),
+            "seq_corpus": src.meta.get("corpus", "custom"),
+            "seq_licence": src.meta.get("licence", "unknown"),
+            "seq_body": np.int64(body),
+            "measurements": meas.numpy().astype(np.float32),
+            "skeleton": skeleton_h0(rest).numpy().astype(np.float32),
+            "rest_joints": rest.numpy().astype(np.float32),
+            "imu_ori": _quat(ori), "imu_acc": acc.numpy(), "imu_norm": norm.x.numpy(),
+            "local_rot": _quat(clip.local_rot), "global_rot": _quat(glob), "joint_pos": pos.numpy(),
+        }
+
+
+_worker: ClipProcessor | None = None
+
+
+def _init_worker(bodies, seed, joint_map):
+    global _worker
+    torch.set_num_threads(1)
+    _worker = ClipProcessor(bodies, seed, joint_map)
+
+
+def _run(src: SourceMotion):
+    try:
+        return "ok", _worker(src)
+    except Exception as e:  # one bad clip never stops the build
+        return "error", (src.path, f"{type(e).__name__}: {e}")
+
+
+def assign_splits(group_frames: dict[str, int], seed: int) -> dict[str, str]:
+    """Per corpus family, in a seeded order, give whole subject groups to test, then val,
+    until each holds its fraction of the family's frames; the rest train. A family with a
+    single group trains only."""
+    out: dict[str, str] = {}
+    fams: dict[str, list[str]] = {}
+    for g in group_frames:
+        fams.setdefault(g.split(":")[0], []).append(g)
+    for fam, groups in sorted(fams.items()):
+        groups.sort(key=lambda g: _seed(seed, g))
+        total = sum(group_frames[g] for g in groups)
+        filled = {"test": 0, "val": 0}
+        for g in groups:
+            split = "train"
+            if len(groups) > 1:
+                for s in ("test", "val"):
+                    if filled[s] < SPLIT_FRACTIONS[s] * total and (s == "test" or len(groups) > 2):
+                        split = s
+                        break
+            if split != "train":
+                filled[split] += group_frames[g]
+            out[g] = split
+        if all(v != "train" for g, v in out.items() if g in groups):
+            out[groups[-1]] = "train"
+    return out
+
+
+def build_dataset(sources, out, bodies: int = 1, seed: int = 0, joint_map: str | None = None,
+                  workers: int = 2, shard_frames: int = 200_000, progress: bool = True,
+                  limit: int | None = None) -> dict:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in list(out.glob("*.npz")) + list(out.glob("manifest.json")):
+        stale.unlink()  # a rebuild replaces the folder's dataset whole
+    t0 = time.time()
+    skipped: list[dict] = []
+    on_error = lambda path, exc: skipped.append({"file": str(path), "error": str(exc)})
+    motions = load_motions([str(s) for s in sources], on_error=on_error)
+    if limit:
+        motions = (m for i, m in zip(range(limit), motions))
+    writers: dict[str, ShardWriter] = {}
+    fids: dict[str, list[dict]] = {}
+    clips = 0
+    bar = _progress(progress)
+    ctx = mp.get_context("spawn")  # fork after torch has run can deadlock
+    with ctx.Pool(workers, _init_worker, (bodies, seed, joint_map)) as pool:
+        for status, payload in pool.imap(_run, motions, chunksize=2):
+            if status == "error":
+                on_error(*payload)
+                bar.update(0, skipped=len(skipped))
+                continue
+            group, seqs, fid = payload
+            w = writers.get(group)
+            if w is None:
+                w = writers[group] = ShardWriter(out, re.sub(r"[^A-Za-z0-9_-]+", "_", group),
+                                                 shard_frames)
+            for s in seqs:
+                w.add(s)
+            fids.setdefault(seqs[0]["seq_corpus"], []).append(fid)
+            clips += 1
+            bar.update(fid["frames"] * len(seqs), skipped=len(skipped))
+    for w in writers.values():
+        w.flush()
+    bar.close()
+    splits = assign_splits({g: w.frames for g, w in writers.items()}, seed)
+    manifest = {
+        "format": "fip-bridge-dataset/1", "fps": 60.0, "seed": seed, "bodies": bodies,
+        "sources": [str(s) for s in sources],
+        "shards": {sp: sorted(f for g, w in writers.items() if splits[g] == sp for f in w.files)
+                   for sp in SPLITS},
+        "groups": {g: {"split": splits[g], "frames": w.frames} for g, w in sorted(writers.items())},
+        "fidelity": {c: _fidelity_summary(v) for c, v in sorted(fids.items())},
+        "skipped": skipped,
+    }
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    frames = sum(w.frames for w in writers.values())
+    secs = time.time() - t0
+    summary = {"clips": clips, "sequences_frames": frames, "hours": round(frames / 60 / 3600, 3),
+               "seconds": round(secs, 1), "frames_per_second": round(frames / max(secs, 1e-9)),
+               "skipped": skipped, "splits": {sp: sum(writers[g].frames for g in writers
+                                                      if splits[g] == sp) for sp in SPLITS},
+               "fidelity": manifest["fidelity"]}
+    text = [f"built {out}: {clips} clips, {frames:,} frames ({summary['hours']} h at 60 Hz) "
+            f"in {secs:.0f} s ({summary['frames_per_second']:,} frames/s)",
+            "  frames per split: " + ", ".join(f"{k} {v:,}" for k, v in summary["splits"].items())]
+    for c, f in manifest["fidelity"].items():
+        text.append(f"  retarget fidelity {c}: position mean {f['pos_mean_m'] * 1000:.3f} mm "
+                    f"max {f['pos_max_m'] * 1000:.3f} mm, bone direction mean "
+                    f"{f['dir_mean_deg']:.4f} deg max {f['dir_max_deg']:.4f} deg")
+    if skipped:
+        text.append(f"  skipped {len(skipped)} files:")
+        text += [f"    {s['error']}" for s in skipped]
+    summary["text"] = "\n".join(text)
+    return summary
+
+
+def _fidelity_summary(fids: list[dict]) -> dict:
+    w = np.array([f["frames"] for f in fids], dtype=np.float64)
+    return {"clips": len(fids),
+            "pos_mean_m": float(np.average([f["pos_mean_m"] for f in fids], weights=w)),
+            "pos_max_m": max(f["pos_max_m"] for f in fids),
+            "dir_mean_deg": float(np.average([f["dir_mean_deg"] for f in fids], weights=w)),
+            "dir_max_deg": max(f["dir_max_deg"] for f in fids)}
+
+
+class _progress:
+    """A tqdm bar over frames written (tqdm is optional: no bar without it)."""
+
+    def __init__(self, enabled: bool):
+        self.bar = None
+        if enabled:
+            try:
+                from tqdm import tqdm
+                self.bar = tqdm(unit=" frames", unit_scale=True, desc="dataset build")
+            except ImportError:
+                pass
+
+    def update(self, n: int, **post) -> None:
+        if self.bar is not None:
+            self.bar.update(n)
+            if post:
+                self.bar.set_postfix(post, refresh=False)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
