@@ -93,3 +93,12 @@ def _matrix_to_zxy(m: torch.Tensor) -> np.ndarray:
     z = np.arctan2(-m[..., 0, 1], m[..., 1, 1])
     y = np.arctan2(-m[..., 2, 0], m[..., 2, 2])
     return np.degrees(np.stack((z, x, y), axis=-1))
+
+
+def source_fk(m, t=0):
+    """Joint positions of frame t, per-frame translations included (SourceMotion's rule)."""
+    R, tr = m.local_rot[t].astype(float), m.local_trans[t].astype(float)
+    G, p = [None] * len(m.parents), [None] * len(m.parents)
+    for j, par in enumerate(m.parents):
+        G[j], p[j] = (R[j], tr[j]) if par < 0 else (G[par] @ R[j], p[par] + G[par] @ tr[j])
+    return np.array(p), G

@@ -13,6 +13,7 @@ from fip_bridge.motion.asf_amc import load_amc, load_asf
 from fip_bridge.motion.bvh import load_bvh
 from fip_bridge.motion.files import guess_meta, iter_motion_files, load_motions
 from fip_bridge.motion.source import MotionFormatError
+from motion_fixtures import source_fk as fk
 
 
 def _rot(axis: int, deg: float) -> np.ndarray:
@@ -33,15 +34,6 @@ def ry(d):
 
 def rz(d):
     return _rot(2, d)
-
-
-def fk(m, t=0):
-    """Joint positions of frame t, per-frame translations included (SourceMotion's rule)."""
-    R, tr = m.local_rot[t].astype(float), m.local_trans[t].astype(float)
-    G, p = [None] * len(m.parents), [None] * len(m.parents)
-    for j, par in enumerate(m.parents):
-        G[j], p[j] = (R[j], tr[j]) if par < 0 else (G[par] @ R[j], p[par] + G[par] @ tr[j])
-    return np.array(p), G
 
 
 CHAIN = """HIERARCHY

@@ -13,6 +13,7 @@ from fip_bridge.body.kinematics import forward_kinematics
 from fip_bridge.motion.bvh import load_bvh
 from fip_bridge.motion.files import load_motions
 from fip_bridge.motion.source import MotionFormatError
+from motion_fixtures import source_fk as fk
 
 MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
 
@@ -30,15 +31,6 @@ def ry(d):
 def rz(d):
     c, s = np.cos(np.radians(d)), np.sin(np.radians(d))
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
-def fk(m, t=0):
-    """Joint positions of frame t, per-frame translations included (SourceMotion's rule)."""
-    R, tr = m.local_rot[t].astype(float), m.local_trans[t].astype(float)
-    G, p = [None] * len(m.parents), [None] * len(m.parents)
-    for j, par in enumerate(m.parents):
-        G[j], p[j] = (R[j], tr[j]) if par < 0 else (G[par] @ R[j], p[par] + G[par] @ tr[j])
-    return np.array(p), G
 
 
 CHAIN = """HIERARCHY

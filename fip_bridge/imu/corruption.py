@@ -34,7 +34,7 @@ import torch
 
 from ..body.joints import NUM_SENSORS
 from ..body.rotations import axis_angle_to_matrix
-from .synthesis import check_finite
+from .synthesis import check_imu
 
 Tensor = torch.Tensor
 
@@ -132,13 +132,7 @@ def corrupt(ori: Tensor, acc: Tensor, config: CorruptionConfig | None = None,
     the other errors' draws. Returns ``(ori', acc')``, same shapes and dtype.
     """
     cfg = CorruptionConfig() if config is None else config
-    if ori.dim() < 4 or tuple(ori.shape[-3:]) != (NUM_SENSORS, 3, 3):
-        raise ValueError(f"ori must have shape (..., T, {NUM_SENSORS}, 3, 3), got {tuple(ori.shape)}")
-    if tuple(acc.shape) != tuple(ori.shape[:-1]):
-        raise ValueError(f"acc must have shape {tuple(ori.shape[:-1])} to match ori, "
-                         f"got {tuple(acc.shape)}")
-    check_finite("ori", ori)
-    check_finite("acc", acc)
+    check_imu(ori, acc, time_axis=True)
     if isinstance(generator, int):
         generator = torch.Generator().manual_seed(generator)
 

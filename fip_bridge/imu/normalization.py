@@ -21,7 +21,7 @@ from typing import NamedTuple
 import torch
 
 from ..body.joints import NUM_SENSORS, ROOT_SENSOR
-from .synthesis import check_finite
+from .synthesis import check_imu
 
 Tensor = torch.Tensor
 
@@ -42,13 +42,7 @@ def normalize(ori: Tensor, acc: Tensor, acc_scale: float = ACC_SCALE) -> Normali
     Raises ValueError on a shape mismatch or a non-finite input (a NaN reaching the
     recurrent state would poison every later frame).
     """
-    if ori.dim() < 3 or tuple(ori.shape[-3:]) != (NUM_SENSORS, 3, 3):
-        raise ValueError(f"ori must have shape (..., {NUM_SENSORS}, 3, 3), got {tuple(ori.shape)}")
-    if tuple(acc.shape) != tuple(ori.shape[:-1]):
-        raise ValueError(f"acc must have shape {tuple(ori.shape[:-1])} to match ori, "
-                         f"got {tuple(acc.shape)}")
-    check_finite("ori", ori)
-    check_finite("acc", acc)
+    check_imu(ori, acc, time_axis=False)
     idx = _NON_ROOT.to(ori.device)
     root = ori[..., ROOT_SENSOR, :, :]
     root_t = root.transpose(-1, -2)

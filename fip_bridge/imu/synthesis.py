@@ -16,7 +16,7 @@ from typing import NamedTuple
 import torch
 
 from ..body.joints import (
-    NUM_JOINTS, SENSOR_DISTAL, SENSOR_FRACTION, SENSOR_SEGMENT, SENSOR_SURFACE,
+    NUM_JOINTS, NUM_SENSORS, SENSOR_DISTAL, SENSOR_FRACTION, SENSOR_SEGMENT, SENSOR_SURFACE,
 )
 
 Tensor = torch.Tensor
@@ -45,6 +45,18 @@ def check_finite(name: str, t: Tensor) -> None:
             f"{name} contains {bad.shape[0]} non-finite value(s) (NaN/inf), first at index "
             f"{tuple(bad[0].tolist())} of shape {tuple(t.shape)}"
         )
+
+
+def check_imu(ori: Tensor, acc: Tensor, time_axis: bool) -> None:
+    """Shapes ``ori (..., [T,] 6, 3, 3)`` and ``acc`` matching, all finite."""
+    lead = "..., T" if time_axis else "..."
+    if ori.dim() < (4 if time_axis else 3) or tuple(ori.shape[-3:]) != (NUM_SENSORS, 3, 3):
+        raise ValueError(f"ori must have shape ({lead}, {NUM_SENSORS}, 3, 3), got {tuple(ori.shape)}")
+    if tuple(acc.shape) != tuple(ori.shape[:-1]):
+        raise ValueError(f"acc must have shape {tuple(ori.shape[:-1])} to match ori, "
+                         f"got {tuple(acc.shape)}")
+    check_finite("ori", ori)
+    check_finite("acc", acc)
 
 
 def _check_shape(name: str, t: Tensor, tail: tuple[int, ...], min_dim: int) -> None:
