@@ -54,7 +54,8 @@ def _cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="fip-bridge", description=__doc__)
+    p = argparse.ArgumentParser(prog="fip-bridge", description="Real-time full-body pose from "
+                                "six IMUs and four body measurements (Fast Inertial Poser).")
     sub = p.add_subparsers(dest="command", required=True)
 
     ds = sub.add_parser("dataset", help="build or inspect a training dataset").add_subparsers(
