@@ -196,14 +196,16 @@ def retarget(src: SourceMotion, jmap: JointMap | None = None) -> tuple[Retargete
     canon, none, rs = canonical_tpose(), res.unmapped(), torch.tensor(res.rot_src)
     zero = _source_fk(torch.eye(3, dtype=torch.float64).expand(1, len(src.parents), 3, 3),
                       torch.as_tensor(src.offsets, dtype=torch.float64)[None], src.parents)
-    if isinstance(jmap.rest, dict) and "rotations" in jmap.rest:  # fixed for the rig
-        a = R.quat_to_matrix(torch.tensor(jmap.rest["rotations"], dtype=torch.float64))
+    fixed = isinstance(jmap.rest, dict) and "rotations" in jmap.rest  # fixed for the rig
+    if fixed or jmap.rest == "zero":
         ref_glob, ref_pos = zero
-    else:  # the zero pose, or one frame of the clip
-        ref_glob, ref_pos = zero if jmap.rest == "zero" else _frame(glob_s, pos_s, jmap.rest["frame"])
-        a = _tpose_frames(res.positions(ref_glob, ref_pos)[0], ref_glob[0, rs], canon, none,
-                          jmap.rest != "zero")
+    else:  # one frame of the clip
+        ref_glob, ref_pos = _frame(glob_s, pos_s, jmap.rest["frame"])
     ref_smpl = res.positions(ref_glob, ref_pos)[0]
+    if fixed:
+        a = R.quat_to_matrix(torch.tensor(jmap.rest["rotations"], dtype=torch.float64))
+    else:
+        a = _tpose_frames(ref_smpl, ref_glob[0, rs], canon, none, jmap.rest != "zero")
     leg = lambda p: (p[4] - p[1]).norm() + (p[7] - p[4]).norm()
     scale = float(leg(ref_smpl) / leg(canon))  # subject / canonical size, for unmapped leaves
     # the subject's rest skeleton: its reference-pose bones, carried into the T-pose by A
@@ -231,7 +233,7 @@ def retarget(src: SourceMotion, jmap: JointMap | None = None) -> tuple[Retargete
     local = K.global_to_local(glob)
     out = Retargeted(src.name, local.float(), pos_t[:, 0].float(), rest.float(), src.fps,
                      dict(src.meta, joint_map=jmap.name))
-    return out, fidelity(out, pos_t, glob)
+    return out, fidelity(out, pos_t)
 
 
 def _frame(glob: Tensor, pos: Tensor, k: int) -> tuple[Tensor, Tensor]:
@@ -282,7 +284,7 @@ def _source_fk(rot: Tensor, trans: Tensor, parents) -> tuple[Tensor, Tensor]:
     return glob, torch.stack(pos, dim=1)
 
 
-def fidelity(clip: Retargeted, src_pos: Tensor, src_glob: Tensor | None = None) -> dict:
+def fidelity(clip: Retargeted, src_pos: Tensor) -> dict:
     """Joint-position (m) and bone-direction (deg) errors of the retargeted clip, by FK on
     its own rest skeleton, against the source's joint positions."""
     _, pos = K.forward_kinematics(clip.local_rot.double(), clip.rest_joints.double(),

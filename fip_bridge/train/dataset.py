@@ -165,7 +165,7 @@ def build_dataset(sources, out, bodies: int = 1, seed: int = 0, joint_map: str |
     writers: dict[str, ShardWriter] = {}
     fids: dict[str, list[dict]] = {}
     clips = 0
-    bar = _progress(progress)
+    bar = _Progress(progress)
     ctx = mp.get_context("spawn")  # fork after torch has run can deadlock
     with ctx.Pool(workers, _init_worker, (bodies, seed, joint_map)) as pool:
         for status, payload in pool.imap(_run, motions, chunksize=2):
@@ -227,7 +227,7 @@ def _fidelity_summary(fids: list[dict]) -> dict:
             "dir_max_deg": max(f["dir_max_deg"] for f in fids)}
 
 
-class _progress:
+class _Progress:
     """A tqdm bar over frames written (tqdm is optional: no bar without it)."""
 
     def __init__(self, enabled: bool):
