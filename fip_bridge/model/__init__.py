@@ -1,0 +1,19 @@
+"""The network layer: Fast Inertial Poser (``fip``), its frame-by-frame streaming wrapper
+and checkpoint I/O (``stream``).
+
+Public API::
+
+    from fip_bridge.model import FIP, FIPStream, save_checkpoint, load_checkpoint
+"""
+
+from .fip import (
+    FIP, HalfBodyRegressor, InitialLeafRegressor, SharedIntegralRegressor, TPoseRegressor,
+    TreeIKSolver, MLPIKSolver,
+)
+from .stream import FIPStream, load_checkpoint, save_checkpoint
+
+__all__ = [
+    "FIP", "FIPStream", "HalfBodyRegressor", "InitialLeafRegressor", "MLPIKSolver",
+    "SharedIntegralRegressor", "TPoseRegressor", "TreeIKSolver", "load_checkpoint",
+    "save_checkpoint",
+]
