@@ -47,22 +47,20 @@ def check_finite(name: str, t: Tensor) -> None:
         )
 
 
+def _check_shape(name: str, t: Tensor, tail: tuple[int, ...], min_dim: int) -> None:
+    if t.dim() < min_dim or tuple(t.shape[-len(tail):]) != tail:
+        raise ValueError(f"{name} must have shape (..., {', '.join(map(str, tail))}), "
+                         f"got {tuple(t.shape)}")
+
+
 def check_imu(ori: Tensor, acc: Tensor, time_axis: bool) -> None:
     """Shapes ``ori (..., [T,] 6, 3, 3)`` and ``acc`` matching, all finite."""
-    lead = "..., T" if time_axis else "..."
-    if ori.dim() < (4 if time_axis else 3) or tuple(ori.shape[-3:]) != (NUM_SENSORS, 3, 3):
-        raise ValueError(f"ori must have shape ({lead}, {NUM_SENSORS}, 3, 3), got {tuple(ori.shape)}")
+    _check_shape("ori", ori, (NUM_SENSORS, 3, 3), 4 if time_axis else 3)
     if tuple(acc.shape) != tuple(ori.shape[:-1]):
         raise ValueError(f"acc must have shape {tuple(ori.shape[:-1])} to match ori, "
                          f"got {tuple(acc.shape)}")
     check_finite("ori", ori)
     check_finite("acc", acc)
-
-
-def _check_shape(name: str, t: Tensor, tail: tuple[int, ...], min_dim: int) -> None:
-    if t.dim() < min_dim or tuple(t.shape[-len(tail):]) != tail:
-        raise ValueError(f"{name} must have shape (..., {', '.join(map(str, tail))}), "
-                         f"got {tuple(t.shape)}")
 
 
 def sensor_orientations(global_rot: Tensor) -> Tensor:
