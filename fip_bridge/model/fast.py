@@ -105,7 +105,12 @@ def prepare(model: FIP) -> SimpleNamespace:
     w64 = _prepare(m64)
     w = SimpleNamespace(**{k: _f32(v) for k, v in vars(w64).items()})
     w.reset = SimpleNamespace(
-        half_embed=[hb.measurement_embedding for hb in w64.half_model],
+        half_embed=[hb.measurement_embedding if hb.fusion == "add" else None
+                    for hb in w64.half_model],
+        half_concat=[(hb.measurement_embedding, _linears(hb.data_embedding)[0].weight
+                      [:, -128:].detach()) if hb.fusion == "concat" else None
+                     for hb in w64.half_model],
+        emb_bias=w64.emb[1], emb_n=w64.emb_n,
         half_wih=[hb.lstm.weight_ih_l0.detach() for hb in w64.half_model],
         half_bias=[l[0][1] for l in w64.half_lstm], leaf_bias=w64.dec[-1][1],
         ik_h0=w64.ik_h0, ik_b=w64.ik_b)
@@ -137,7 +142,8 @@ def _prepare(model: FIP) -> SimpleNamespace:
     b_emb, row = [], 0
     for (hb, sensors), n in zip(halves, w.emb_n):
         first = _linears(hb.data_embedding)[0]
-        w_emb[row:row + n, embed_cols(sensors)] = first.weight
+        cols = embed_cols(sensors)   # a concatenated body embedding follows: folded at reset
+        w_emb[row:row + n, cols] = first.weight[:, :len(cols)]
         b_emb.append(first.bias)
         row += n
     w.emb = (w_emb.t().contiguous(), torch.cat(b_emb))
@@ -206,7 +212,9 @@ def _prepare_ik(w: SimpleNamespace, model: FIP) -> None:
 @torch.no_grad()
 def context(w: SimpleNamespace, model: FIP, measurements: Tensor, initial_pose: Tensor) -> list[Tensor]:
     """Per-performer constants ``[leaf bias (B*rows, 3), upper gate bias (B, 4H),
-    lower gate bias (B, 4H), IK bias (B, sum hidden)]`` (plus ``FIP.encode``'s dict)."""
+    lower gate bias (B, 4H), IK bias (B, sum hidden), half-body embedding bias (B, sum n)]``
+    (plus ``FIP.encode``'s dict). The body code enters as biases: a concatenated measurement
+    embedding into the data embedding's first layer, a summed one into the LSTM gates."""
     ctx = model.encode(measurements, initial_pose)     # as FIPStream, in float32
     r, b = w.reset, measurements.shape[0]
     leaf = ctx["initial_leaves"].double().reshape(b * w.rows, 3 * N_LEAF // w.rows) + r.leaf_bias
@@ -217,8 +225,11 @@ def context(w: SimpleNamespace, model: FIP, measurements: Tensor, initial_pose: 
         if embed is not None:
             bias = bias + (embed(ctx["code"].double()) @ w_ih.t())[:, _gate_order(h)]
         gates.append(bias)
+    emb = [torch.zeros(b, n, dtype=torch.float64) if cat is None
+           else cat[0](ctx["code"].double()) @ cat[1].t() for cat, n in zip(r.half_concat, r.emb_n)]
+    emb = r.emb_bias + torch.cat(emb, 1)
     ik = torch.addmm(r.ik_b, ctx["skeleton"].double(), r.ik_h0)
-    return _f32([leaf, gates[0], gates[1], ik]), ctx
+    return _f32([leaf, gates[0], gates[1], ik, emb]), ctx
 
 
 def zero_state(w: SimpleNamespace, batch: int) -> list[Tensor]:
@@ -235,7 +246,7 @@ def step_core(w, x: Tensor, ctx: list[Tensor], state: list[Tensor], local: bool 
     """One frame ``x (B, 5, 12)`` -> ``(leaves (B, 15), joints (B, 57), global (B, 15, 3, 3),
     local (B, 24, 3, 3) or None, new state)``; ``ctx`` from :func:`context`."""
     b = x.shape[0]
-    leaf_bias, up_bias, low_bias, ik_bias = ctx
+    leaf_bias, up_bias, low_bias, ik_bias, emb_bias = ctx
     new: list[Tensor] = []
     # shared integral regressor: one row per sensor
     z = x.reshape(b * w.rows, 60 // w.rows)
@@ -251,7 +262,7 @@ def step_core(w, x: Tensor, ctx: list[Tensor], state: list[Tensor], local: bool 
     leaves = torch.addmm(leaf_bias, z, w.dec[-1][0]).reshape(b, 3 * N_LEAF)
     # half-body regressors
     flat = x.reshape(b, 60)
-    a = F.leaky_relu(torch.addmm(w.emb[1], torch.cat((leaves, flat), 1), w.emb[0]))
+    a = F.leaky_relu(torch.addmm(emb_bias, torch.cat((leaves, flat), 1), w.emb[0]))
     mids, col = [], 0
     for half, (n, h, gbias) in enumerate(zip(w.emb_n, w.half_h, (up_bias, low_bias))):
         z = a[:, col:col + n]

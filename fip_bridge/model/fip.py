@@ -10,7 +10,7 @@ row-major)::
     skeleton   h0 = TPoseRegressor(b)                                          (B, 57)
     leaves     p0 = InitialLeafRegressor(h0, initial pose)                     (B, 5, 3)
     leaves     p  = p0 + SharedIntegralRegressor(x)                            (B, T, 5, 3)
-    joints        = HalfBodyRegressor upper / lower (b, p, sensor rotations)   (B, T, 19, 3)
+    joints        = HalfBodyRegressor upper / lower ([p, rotations, m(b)])     (B, T, 19, 3)
     rotations     = TreeIKSolver(h0, joints, sensor rotations)                 (B, T, 15, 3, 3)
 
 Everything is in the root (pelvis) sensor's frame with the pelvis at the origin; the
@@ -132,23 +132,34 @@ class JointIntegralRegressor(nn.Module):
 class HalfBodyRegressor(nn.Module):
     """Joint positions of one half of the body from its leaves and their sensors'
     rotations, conditioned on the body code (a tall person's elbow is further from the
-    wrist). The two 128-d embeddings are *added* (a FiLM-free bias per body that keeps the
-    LSTM input at 128, as the reference sizes imply). Output: ``n_joints x 3`` positions."""
+    wrist). As in the paper and the reference (``sub_pose(36 + 128, ...)``), the 128-d
+    measurement embedding is *concatenated* with the data before the data embedding, so
+    the body changes every feature the LSTM sees. ``shape_fusion="add"`` is the earlier
+    variant (the embeddings summed after the data embedding), kept so that checkpoints
+    trained with it still load. Output: ``n_joints x 3`` positions."""
 
-    def __init__(self, n_leaves: int, n_joints: int, use_shape: bool = True):
+    def __init__(self, n_leaves: int, n_joints: int, use_shape: bool = True,
+                 shape_fusion: str = "concat"):
         super().__init__()
+        if shape_fusion not in ("concat", "add"):
+            raise ValueError(f"shape_fusion must be 'concat' or 'add', not {shape_fusion!r}")
         self.n_joints = n_joints
-        self.use_shape = use_shape
+        self.fusion = shape_fusion if use_shape else None
         self.measurement_embedding = mlp(6, 64, 128) if use_shape else None
-        self.data_embedding = mlp(n_leaves * 12, 64, 128)
+        extra = 128 if self.fusion == "concat" else 0
+        self.data_embedding = mlp(n_leaves * 12 + extra, 64, 128)
         self.lstm = nn.LSTM(128, 128, num_layers=2, batch_first=True)
         self.decoder = mlp(128, 64, n_joints * 3)
 
     def forward(self, code: Tensor, leaves: Tensor, rotations: Tensor, state=None):
         """``code (B, 6)``, ``leaves (B, T, n, 3)``, ``rotations (B, T, n, 9)`` ->
         ``(positions (B, T, n_joints, 3), state)``."""
-        z = self.data_embedding(torch.cat((leaves.flatten(-2), rotations.flatten(-2)), -1))
-        if self.measurement_embedding is not None:
+        data = torch.cat((leaves.flatten(-2), rotations.flatten(-2)), -1)
+        if self.fusion == "concat":
+            m = self.measurement_embedding(code)[:, None, :].expand(-1, data.shape[1], -1)
+            data = torch.cat((data, m), -1)
+        z = self.data_embedding(data)
+        if self.fusion == "add":
             z = z + self.measurement_embedding(code)[:, None, :]
         z, state = self.lstm(z, state)
         return self.decoder(z).unflatten(-1, (self.n_joints, 3)), state
@@ -232,21 +243,24 @@ class FIP(nn.Module):
     """The whole network. ``ik`` picks the tree solver or the flat-MLP ablation;
     ``use_shape=False`` is the no-shape ablation: the measurements are ignored, a learned
     constant body code stands in for them and the half-body regressors get no body input;
-    ``shared_integral=False`` the no-shared-model ablation (one integrator for all five).
+    ``shared_integral=False`` the no-shared-model ablation (one integrator for all five);
+    ``shape_fusion`` how the half-body regressors take the body code (see there).
     """
 
     def __init__(self, ik: str = "tree", use_shape: bool = True, dropout: float = 0.2,
-                 shared_integral: bool = True):
+                 shared_integral: bool = True, shape_fusion: str = "concat"):
         super().__init__()
         if ik not in ("tree", "mlp"):
             raise ValueError(f"ik must be 'tree' or 'mlp', not {ik!r}")
         self.config = {"ik": ik, "use_shape": bool(use_shape), "dropout": float(dropout),
-                       "shared_integral": bool(shared_integral)}
+                       "shared_integral": bool(shared_integral), "shape_fusion": shape_fusion}
         self.tpose = TPoseRegressor(dropout)
         self.initial_leaf = InitialLeafRegressor(dropout)
         self.integral = SharedIntegralRegressor() if shared_integral else JointIntegralRegressor()
-        self.upper = HalfBodyRegressor(len(UPPER_SENSORS), len(UPPER_POSITION_JOINTS), use_shape)
-        self.lower = HalfBodyRegressor(len(LOWER_SENSORS), len(LOWER_POSITION_JOINTS), use_shape)
+        self.upper = HalfBodyRegressor(len(UPPER_SENSORS), len(UPPER_POSITION_JOINTS), use_shape,
+                                       shape_fusion)
+        self.lower = HalfBodyRegressor(len(LOWER_SENSORS), len(LOWER_POSITION_JOINTS), use_shape,
+                                       shape_fusion)
         self.ik = TreeIKSolver() if ik == "tree" else MLPIKSolver()
         self.mean_body = None if use_shape else nn.Parameter(torch.zeros(6))
 

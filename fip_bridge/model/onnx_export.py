@@ -11,7 +11,7 @@ ablation; ``H`` hidden sizes)::
     state_upper    (B, 4 H)
     state_lower    (B, 4 H)
     context        (B, C)        per-performer constants (``OnnxFIPStream.reset`` makes
-                                 them: ``pack_context(fast.context(...))``, C = 1807)
+                                 them: ``pack_context(fast.context(...))``, C = 2063)
 
 Outputs: ``leaf_positions (B, 5, 3)``, ``joint_positions (B, 19, 3)``, ``global_rotations
 (B, 15, 3, 3)``, ``local_rotations (B, 24, 3, 3)`` and the three new states (same names
@@ -61,9 +61,9 @@ def pack_context(ctx: list[Tensor]) -> Tensor:
 
 def unpack_context(w, vec: Tensor) -> list[Tensor]:
     b = vec.shape[0]
-    sizes = [3 * 5, 4 * w.half_h[0], 4 * w.half_h[1], sum(w.ik_hidden)]
-    leaf, up, low, ik = vec.split(sizes, -1)
-    return [leaf.reshape(b * w.rows, 15 // w.rows), up, low, ik]
+    sizes = [3 * 5, 4 * w.half_h[0], 4 * w.half_h[1], sum(w.ik_hidden), sum(w.emb_n)]
+    leaf, up, low, ik, emb = vec.split(sizes, -1)
+    return [leaf.reshape(b * w.rows, 15 // w.rows), up, low, ik, emb]
 
 
 class StepGraph(nn.Module):

@@ -111,7 +111,10 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[FIP, dict, di
         cls = architecture(blob.get("arch", "fip"))
     except ValueError as e:
         raise ValueError(f"{path}: {e}") from None
-    model = cls(**blob["model_config"])
+    model_config = dict(blob["model_config"])
+    if blob.get("arch", "fip") == "fip":  # written before the fusion switch existed: summed
+        model_config.setdefault("shape_fusion", "add")
+    model = cls(**model_config)
     model.load_state_dict(blob["state_dict"])
     model.eval()
     return model, blob["config"], blob["extra"]
