@@ -52,7 +52,7 @@ def _max_diff(model, fast, frames=FRAMES, b=4, seed=0):
     return err
 
 
-@pytest.mark.parametrize("kwargs", [{}, {"ik": "mlp"}, {"use_shape": False},
+@pytest.mark.parametrize("kwargs", [{}, {"shape_fusion": "add"}, {"ik": "mlp"}, {"use_shape": False},
                                     {"shared_integral": False}])
 def test_torch_backend_equals_fipstream(kwargs):
     model = conditioned_fip(**kwargs)
