@@ -8,7 +8,12 @@ the receive time; bundle time tags are ignored: senders set them to "immediately
 sensor id 0-255 (``conventions.device_name``); ``SensorSample.device`` is ``"<performer>/<site>"``.
 Conventions as the serial and UDP inputs: quaternion w first, sensor -> Z-up world,
 acceleration gravity-free in the sensor frame, m/s^2. Other addresses are counted and ignored,
-so the same port can carry other traffic. Decoding is python-osc's (no sockets here).
+so the same port can carry other traffic.
+
+Decoding is this module's own bounded parser (:func:`decode`), not python-osc's: one pass,
+every size checked against what is left, at most ``MAX_DEPTH`` nested bundles and
+``MAX_ELEMENTS`` messages per datagram, so no datagram can make it loop or raise (python-osc
+1.10 loops forever on a negative bundle element size). python-osc only builds packets.
 
 Two commands share the address space, so a show controller can drive calibration:
 
@@ -25,10 +30,8 @@ from __future__ import annotations
 
 import math
 import re
+import struct
 from typing import NamedTuple
-
-from pythonosc.osc_bundle import OscBundle
-from pythonosc.osc_message import OscMessage
 
 from ...body.joints import SENSOR_INDEX
 from ..sample import SensorSample
@@ -39,6 +42,9 @@ PREFIX = "/fip/"
 _ADDRESS = re.compile(r"/fip/([A-Za-z0-9_-]{1,32})/([A-Za-z0-9_]{1,32})")
 COMMANDS = ("calibrate", "yaw_reset")   # not sensor site names, so no address is ambiguous
 MAX_COMMANDS = 64                       # held until ``commands()``; the oldest dropped beyond
+MAX_DEPTH = 8                           # bundles inside bundles
+MAX_ELEMENTS = 256                      # messages in one datagram (a full one holds ~60)
+BUNDLE = b"#bundle\0"
 
 
 class OscCommand(NamedTuple):
@@ -69,17 +75,14 @@ class OscParser(WireParser):
         if len(data) > MAX_DATAGRAM:
             self._malformed("too_large")
             return []
-        try:  # python-osc raises its ParseError and, on some garbage, others: all malformed
-            if OscBundle.dgram_is_bundle(data):
-                messages = list(_flatten(OscBundle(data)))
-            else:
-                messages = [OscMessage(data)]
-        except Exception:
-            self._malformed("bad_osc")
+        try:
+            messages = decode(data)
+        except OscError as e:
+            self._malformed(e.reason)
             return []
         out = []
-        for m in messages:
-            s = self._message(m.address, m.params, t_recv)
+        for address, params in messages:
+            s = self._message(address, params, t_recv)
             if s is not None:
                 out.append(s)
         return out
@@ -133,12 +136,99 @@ class OscParser(WireParser):
         self._count("commands")
 
 
-def _flatten(bundle: OscBundle):
-    for content in bundle:
-        if isinstance(content, OscBundle):
-            yield from _flatten(content)
-        else:
-            yield content
+class OscError(ValueError):
+    """A datagram that is not OSC; ``reason`` is the counted drop reason."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+_FIXED = {"i": (">i", 4), "f": (">f", 4), "d": (">d", 8), "h": (">q", 8), "t": (">Q", 8),
+          "c": (">i", 4), "r": (">I", 4), "m": (">I", 4)}
+_CONST = {"T": True, "F": False, "N": None, "I": math.inf}
+
+
+def decode(data: bytes) -> list[tuple[str, list]]:
+    """One datagram -> its messages ``(address, arguments)`` in order, bundles flattened
+    (time tags ignored); :class:`OscError` on anything malformed. Every read is bounded by
+    the bytes left and every loop advances, so the cost is linear in ``len(data)``."""
+    out: list[tuple[str, list]] = []
+    _element(memoryview(bytes(data)), 0, out)
+    return out
+
+
+def _element(buf: memoryview, depth: int, out: list) -> None:
+    if buf[:8] == BUNDLE:
+        if depth >= MAX_DEPTH:
+            raise OscError("bundle_too_deep")
+        i = 16                                   # "#bundle\0" + the 8-byte time tag
+        if len(buf) < i:
+            raise OscError("truncated")
+        while i < len(buf):
+            if i + 4 > len(buf):
+                raise OscError("truncated")
+            size = int.from_bytes(buf[i:i + 4], "big", signed=True)
+            i += 4
+            if size <= 0 or size % 4 or size > len(buf) - i:
+                raise OscError("bad_element_size")
+            _element(buf[i:i + size], depth + 1, out)
+            i += size
+    elif buf[:1] == b"/":
+        if len(out) >= MAX_ELEMENTS:
+            raise OscError("too_many_messages")
+        out.append(_message(buf))
+    else:
+        raise OscError("bad_osc")
+
+
+def _string(buf: memoryview, i: int) -> tuple[str, int]:
+    end = bytes(buf[i:]).find(b"\0")
+    if end < 0:
+        raise OscError("truncated")
+    nxt = i + (end // 4 + 1) * 4                 # the NUL, padded to 4 bytes
+    if nxt > len(buf):
+        raise OscError("truncated")
+    try:
+        return bytes(buf[i:i + end]).decode("utf-8"), nxt
+    except UnicodeDecodeError:
+        raise OscError("bad_string") from None
+
+
+def _message(buf: memoryview) -> tuple[str, list]:
+    address, i = _string(buf, 0)
+    if i == len(buf):
+        return address, []                       # no type tags: an old sender, no arguments
+    tags, i = _string(buf, i)
+    if not tags.startswith(","):
+        raise OscError("bad_type_tags")
+    args: list = []
+    for tag in tags[1:]:
+        if tag in _FIXED:
+            fmt, n = _FIXED[tag]
+            if i + n > len(buf):
+                raise OscError("truncated")
+            args.append(struct.unpack_from(fmt, buf, i)[0])
+            i += n
+        elif tag in _CONST:
+            args.append(_CONST[tag])
+        elif tag in "sS":
+            v, i = _string(buf, i)
+            args.append(v)
+        elif tag == "b":
+            if i + 4 > len(buf):
+                raise OscError("truncated")
+            n = int.from_bytes(buf[i:i + 4], "big", signed=True)
+            i += 4
+            if n < 0 or i + n > len(buf):
+                raise OscError("bad_blob_size")
+            args.append(bytes(buf[i:i + n]))
+            i += (n + 3) // 4 * 4
+        else:                                    # arrays "[...]" and unknown tags: not ours
+            raise OscError("bad_type_tag")
+    if i != len(buf):
+        raise OscError("trailing_bytes")
+    return address, args
 
 
 def encode_bundle(performer: str, sensors, t: float | None = None) -> bytes:

@@ -14,6 +14,7 @@ All fields little-endian (what MCUs are)::
 Conventions as the line protocol (``serial_line``): BNO08x game rotation (Z-up world),
 gravity-free sensor-frame acceleration. A bad CRC or an impossible header drops one byte and
 the parser hunts for the next sync, so text on the same port (boot messages) is skipped.
+A CRC-valid frame whose count byte disagrees with its length is dropped whole (``bad_count``).
 """
 
 from __future__ import annotations
@@ -85,11 +86,14 @@ class FrameParser(WireParser):
                 del buf[:1]
                 continue
             del buf[:end]
+            if frame[4] != n:  # a CRC-valid frame whose count disagrees with its length
+                self._malformed("bad_count")
+                continue
             out.extend(self._parse_payload(frame[4:end - 2]))
 
     def _parse_payload(self, payload: bytes) -> list[SensorSample]:
         self.stats["packets"] += 1
-        n, t_ms = _HEAD.unpack_from(payload, 0)  # the header check made len(payload) fit n
+        n, t_ms = _HEAD.unpack_from(payload, 0)  # feed checked that n fits len(payload)
         t = t_ms / 1000.0
         out = []
         for k in range(n):
