@@ -159,7 +159,7 @@ def test_slimevr_exact_handshake_and_pairing():
     assert p.feed(rot, 1.0) == [] and p.stats["no_handshake"] == 1 and p.outgoing() == []
     assert p.feed(bytes.fromhex(HEX["handshake"]), 1.0) == []
     assert p.outgoing() == [b"\x03Hey OVR =D 5" + bytes(51)]
-    assert (p.mac, p.firmware) == ("02:00:00:00:00:01", "0.5.0")
+    assert (p.mac, p.firmware, p.protocol) == ("02:00:00:00:00:01", "0.5.0", 19)
     (s,) = p.feed(rot, 1.1)  # no acceleration seen yet: emitted at once
     assert s.device == "02:00:00:00:00:01:0" and s.t == 1.1
     assert s.quat == approx((C, 0.0, C, 0.0)) and s.acc == (0.0, 0.0, 0.0)
@@ -169,14 +169,15 @@ def test_slimevr_exact_handshake_and_pairing():
     r2 = slimevr.encode_rotation(n, 0, (0, 0, 0, 1))
     assert p.feed(r2, 1.4) == []  # now waits for its acceleration
     (s,) = p.feed(slimevr.encode_acceleration(n + 1, 0, (1, 2, 3)), 1.5)
-    assert s.quat == (1.0, 0.0, 0.0, 0.0) and s.acc == approx((1.0, 3.0, -2.0)) and s.t == 1.5
+    # protocol 19 < 22: (1, 2, 3) turned -90 deg about Z is (2, -1, 3); Z-up -> Y-up (2, 3, 1)
+    assert s.quat == (1.0, 0.0, 0.0, 0.0) and s.acc == approx((2.0, 3.0, 1.0)) and s.t == 1.5
     assert p.outgoing() == [slimevr.HEARTBEAT]  # 0.5 s after the handshake
     # Type 23 (int16) inside a v2 bundle; a sensor-info packet gets its acknowledgement.
     inner = struct.pack(">BB7h", 23, 1, 0, 0, 0, 32767, 128, 0, 0)
     info = struct.pack(">BBBB", 15, 1, 1, 0)
     bundle = struct.pack(">iq", 101, n + 2) + bytes((len(inner),)) + inner + bytes((len(info) ,)) + info
     (s,) = p.feed(bundle, 1.6)
-    assert s.device == "02:00:00:00:00:01:1" and s.quat == approx((1, 0, 0, 0)) and s.acc == approx((1, 0, 0))
+    assert s.device == "02:00:00:00:00:01:1" and s.quat == approx((1, 0, 0, 0)) and s.acc == approx((0, 0, 1))
     assert p.outgoing() == [struct.pack(">iBB", 15, 1, 1)]
     assert p.feed(struct.pack(">iqB", 22, n + 3, 4), 1.65) == []  # firmware feature flags
     assert p.outgoing() == [b"\0\0\0\x16" + bytes(8) + b"\x03"]

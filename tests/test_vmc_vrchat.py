@@ -172,32 +172,82 @@ def test_vmc_flags_bundles_and_rate_cap():
     assert [cap.ready(t) for t in (0.0, 5.0, 5.001, 5.0167)] == [True, True, False, True]
 
 
+# What VRChat's OSC-trackers page names (hip, chest, feet, knees, elbows) and the bones
+# SlimeVR-Server turns those trackers with, written out here independently of the module:
+# tracker id -> (joint it sits on, joint whose world rotation it carries).
+VRCHAT_DOCUMENTED = {"1": ("pelvis", "pelvis"), "2": ("L_ankle", "L_ankle"),
+                     "3": ("R_ankle", "R_ankle"), "4": ("L_knee", "L_hip"),
+                     "5": ("R_knee", "R_hip"), "6": ("spine3", "spine3"),
+                     "7": ("L_elbow", "L_shoulder"), "8": ("R_elbow", "R_shoulder"),
+                     "head": ("head", "head")}
+
+
+def _check_trackers(got, pose, expected: dict):
+    positions = {a: args for a, args in got if a.endswith("/position")}
+    angles = {a: args for a, args in got if a.endswith("/rotation")}
+    assert sorted(positions) == sorted(f"/tracking/trackers/{t}/position" for t in expected)
+    for tracker, (pjoint, rjoint) in expected.items():
+        np.testing.assert_allclose(positions[f"/tracking/trackers/{tracker}/position"],
+                                   unity_pos(pose.world_positions[JOINT_INDEX[pjoint]]), atol=1e-6)
+        x, y, z = angles[f"/tracking/trackers/{tracker}/rotation"]  # Unity: Z, then X, then Y
+        m = rotations.euler_to_matrix(torch.tensor([y, x, z], dtype=torch.float64), "YXZ")
+        want = frames.model_to_unity_matrix(rotations.quat_to_matrix(
+            torch.tensor(pose.global_quats[JOINT_INDEX[rjoint]], dtype=torch.float64)))
+        np.testing.assert_allclose(m.numpy(), want.numpy(), atol=1e-5)
+
+
 def test_vrchat_over_udp():
+    """The default set, received by python-osc: knees carry the thighs' rotation and elbows
+    the upper arms' (as SlimeVR-Server sends them), feet, hip and chest their own."""
     pose = sample_pose()
 
     async def send(port):
         out = await vrchat.VRChatOutput.open("127.0.0.1", port, max_hz=None, head=True)
-        assert out.submit(pose, 0.0)
+        assert out.submit(pose, None, 0.0)
         await asyncio.sleep(0)
         out.close()
 
     got, sizes = asyncio.run(_collect(send, 18))
     assert len(got) == 18 and max(sizes) < 1500
-    positions = {a: args for a, args in got if a.endswith("/position")}
-    angles = {a: args for a, args in got if a.endswith("/rotation")}
-    assert sorted(positions) == sorted(f"/tracking/trackers/{t}/position"
-                                       for t in ("1", "2", "3", "4", "5", "6", "7", "8", "head"))
-    for tracker, joint in vrchat.TRACKERS + (("head", "head"),):
-        j = JOINT_INDEX[joint]
-        np.testing.assert_allclose(positions[f"/tracking/trackers/{tracker}/position"],
-                                   unity_pos(pose.world_positions[j]), atol=1e-6)
-        x, y, z = angles[f"/tracking/trackers/{tracker}/rotation"]
-        m = rotations.euler_to_matrix(torch.tensor([y, x, z], dtype=torch.float64), "YXZ")
-        want = frames.model_to_unity_matrix(rotations.quat_to_matrix(
-            torch.tensor(pose.global_quats[j], dtype=torch.float64)))
-        np.testing.assert_allclose(m.numpy(), want.numpy(), atol=1e-5)
+    _check_trackers(got, pose, VRCHAT_DOCUMENTED)
     bundled = vrchat.encode_vrchat(pose, head=True, bundle=True)
     assert len(bundled) == 1 and len(bundled[0]) < 1500
+
+
+def test_vrchat_trackers_are_configurable_from_the_command_line_spec():
+    from fip_bridge.server.config import ConfigError, _endpoint, parse_spec
+    d = _endpoint(parse_spec("vrchat:trackers=hip+left_knee+right_knee,port=9000"), "--output", 0)
+    assert d["trackers"] == ("hip", "left_knee", "right_knee")
+
+    async def send(port):
+        out = await vrchat.VRChatOutput.open("127.0.0.1", port, max_hz=None, parts=d["trackers"])
+        assert out.submit(pose, None, 0.0)
+        await asyncio.sleep(0)
+        out.close()
+
+    pose = sample_pose()
+    got, _ = asyncio.run(_collect(send, 6))
+    _check_trackers(got, pose, {"1": VRCHAT_DOCUMENTED["1"], "2": VRCHAT_DOCUMENTED["4"],
+                                "3": VRCHAT_DOCUMENTED["5"]})
+    with pytest.raises(ConfigError, match="left_shin.*parts are hip, chest"):
+        _endpoint(parse_spec("vrchat:trackers=hip+left_shin"), "--output", 0)
+
+
+def test_vmc_time_counts_from_the_server_start():
+    """/VMC/Ext/T is seconds since the output opened (t0), not the raw clock: a machine up
+    for days (t = 400,000 s) still sends 2.5 exactly, which float32 would round otherwise."""
+    pose, offsets = sample_pose(), sample_performers()[0].rest_offsets
+    t0 = 400_000.123
+
+    async def send(port):
+        out = await vmc.VMCOutput.open("127.0.0.1", port, max_hz=None, t0=t0)
+        assert out.submit(pose, offsets, t0 + 2.5)
+        await asyncio.sleep(0)
+        out.close()
+
+    got, _ = asyncio.run(_collect(send, 25))
+    assert dict(got)["/VMC/Ext/T"] == (2.5,)
+    assert abs(float(np.float32(t0 + 2.5)) - (t0 + 2.5)) > 1e-3  # what the raw clock loses
 
 
 def test_vrchat_hip_is_the_pelvis():

@@ -12,6 +12,10 @@ def add_serve_arguments(p) -> None:
                    "the server to your network)")
     p.add_argument("--port", type=int, help="WebSocket and viewer port (default 8765)")
     p.add_argument("--token", help="WebSocket clients must connect with ?token=TOKEN")
+    p.add_argument("--allow-origin", action="append", metavar="ORIGIN",
+                   help="also accept WebSockets from pages of this origin, e.g. "
+                   "https://show.example (repeatable; the server's own viewer and clients "
+                   "without an Origin, such as Unity, are always accepted)")
     p.add_argument("--fps", type=float, help="model rate (default 60)")
     p.add_argument("--translation", action="store_true", help="gait-based root translation")
     p.add_argument("--calibration-dir", help="where calibrations are saved and reloaded "
@@ -20,7 +24,8 @@ def add_serve_arguments(p) -> None:
                    help="add an input, e.g. udp:port=9770, serial:port=/dev/ttyUSB0, "
                    "replay:path=take.fiprec,loop=true (repeatable)")
     p.add_argument("--output", action="append", metavar="TYPE[:key=value,...]",
-                   help="add an output: vmc[:host=...,port=39539,rate_hz=60] or vrchat[:port=9000]")
+                   help="add an output: vmc[:host=...,port=39539,rate_hz=60] or "
+                   "vrchat[:host=...,port=9000,trackers=hip+left_foot+...] (repeatable)")
     p.add_argument("--measurements", nargs=4, type=float, metavar=("SEX", "HEIGHT", "ARM", "LEG"),
                    help="performer 0's body: sex (0 male, 1 female) and lengths in metres")
     p.add_argument("--calibrate", action="store_true", help="calibrate performer 0 at start "
@@ -42,20 +47,63 @@ def server_setup(args):
     return cfg, load_stream(args.checkpoint, args.runner)
 
 
+def _scope(host: str) -> str:
+    if host in ("127.0.0.1", "localhost", "::1"):
+        return "this machine only"
+    if host in ("0.0.0.0", "::", ""):
+        return "every interface: reachable from your LAN"
+    return f"the interface {host}"
+
+
+def input_line(d: dict, spec) -> str:
+    """One startup line per input: what it takes and where it listens."""
+    what = spec.description or d["type"]
+    if getattr(spec, "network", False):
+        host, port = d.get("host", "127.0.0.1"), d.get("port")
+        return f"{what} on udp {host}:{port} ({_scope(host)})"
+    if "baudrate" in d and "port" in d:
+        return f"{what} on {d['port']} at {d['baudrate']} baud"
+    return f"{what} {({k: v for k, v in d.items() if k not in ('type', 'name')})}"
+
+
 def print_endpoints(server) -> None:
+    """What listens where, what goes out where, who the performers are."""
+    from ..server.wiring import input_spec
     host = server.cfg.host
-    token = f"?token={server.cfg.token}" if server.cfg.token else ""
-    print(f"WebSocket: ws://{host}:{server.port}/ws{token}")
+    token = "?token=<hidden>" if server.cfg.token else ""   # logs and screens get shared
+    lan = "" if host not in ("127.0.0.1", "localhost") else "; --host 0.0.0.0 for the LAN"
+    print(f"WebSocket: ws://{host}:{server.port}/ws{token}   ({_scope(host)}{lan})")
     print(f"viewer:    http://{host}:{server.port}/{token}")
-    for d, _ in server.outputs:
-        print(f"{d['type']}:{' ' * (9 - len(d['type']))} udp://{d.get('host', '127.0.0.1')}:{d.get('port')}")
     for d in server.cfg.inputs:
-        print(f"input {d['name']}: {d['type']} {({k: v for k, v in d.items() if k not in ('type', 'name')})}")
+        print(f"input {d['name']}: {input_line(d, input_spec(d['type']))}")
+    if not server.cfg.inputs:
+        print("input: none (add one: --input udp, --input slimevr, --input serial:port=...)")
+    for d, out in server.outputs:
+        where = out.describe() if hasattr(out, "describe") else d.get("type")
+        print(f"output {d['name']}: performer {d.get('performer', 0)} {where}")
+    for p in server.cfg.performers:
+        print(f"performer {p.id} ({p.name}): {_sites(p)}")
     print("Ctrl-C to stop", flush=True)
+
+
+def _sites(p) -> str:
+    from ..body.joints import SENSOR_SITES
+    from ..server.config import default_sites
+    if p.sites == default_sites(p.id):
+        extra = "" if p.id else '"<site>" or '
+        return (f"default site map (devices named {extra}\"{p.id}:<site>\" on any input); "
+                "SlimeVR trackers by their announced positions")
+    by_site = {}
+    for (inp, dev), i in p.sites.items():
+        by_site.setdefault(SENSOR_SITES[i], []).append(f"{inp}:{dev}")
+    missing = [s for s in SENSOR_SITES if s not in by_site]
+    return ", ".join(f"{s} <- {' | '.join(v)}" for s, v in by_site.items()) + (
+        f"; not mapped: {', '.join(missing)}" if missing else "")
 
 
 def _run(args) -> int:
     import asyncio
+    import errno
     import logging
     from ..outputs.protocol import Calibrate
     from ..server.app import run_server
@@ -63,8 +111,21 @@ def _run(args) -> int:
     logging.getLogger("websockets").setLevel(logging.WARNING)  # not a line per connection
     cfg, stream = server_setup(args)
     cmds = [Calibrate(cfg.performers[0].id)] if args.calibrate else []
-    asyncio.run(run_server(cfg, stream, args.seconds, getattr(args, "record", None),
-                           on_started=print_endpoints, commands=cmds))
+    try:
+        asyncio.run(run_server(cfg, stream, args.seconds, getattr(args, "record", None),
+                               on_started=print_endpoints, commands=cmds))
+    except OSError as e:
+        where = f"{cfg.host}:{cfg.port}"
+        if e.errno == errno.EADDRINUSE:
+            raise SystemExit(f"fip-bridge: error: port {cfg.port} ({where}) is in use, perhaps "
+                             f"by another fip-bridge; stop it or pick another with --port")
+        if e.errno in (errno.EACCES, errno.EPERM):
+            raise SystemExit(f"fip-bridge: error: not allowed to listen on {where}; use a port "
+                             f"above 1023 with --port")
+        if e.errno == errno.EADDRNOTAVAIL or isinstance(e, __import__("socket").gaierror):
+            raise SystemExit(f"fip-bridge: error: cannot listen on {cfg.host!r}: not an address "
+                             f"of this machine; use --host 127.0.0.1 or 0.0.0.0")
+        raise SystemExit(f"fip-bridge: error: cannot listen on {where}: {e.strerror or e}")
     return 0
 
 

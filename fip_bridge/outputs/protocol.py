@@ -20,17 +20,17 @@ from typing import NamedTuple, Sequence, Union
 
 import msgpack
 import numpy as np
-import torch
 
 from .. import __version__
-from ..body import frames
 from ..body.joints import HUMANOID_BONES, JOINT_NAMES, NUM_JOINTS, PARENTS, SENSOR_SITES
+from . import conventions
 from .pose import ALL_FLAGS, PerformerInfo, PerformerPose
 
 PROTOCOL_VERSION = 1
 MAX_CLIENT_MESSAGE = 64 * 1024          # bytes, checked before unpacking
 CONVENTIONS = ("unity", "model")
-ERROR_CODES = ("bad_message", "unknown_type", "unknown_performer", "invalid_value", "too_large")
+ERROR_CODES = ("bad_message", "unknown_type", "unknown_performer", "invalid_value", "too_large",
+               "rate_limited")
 CALIBRATION_STATES = ("none", "countdown", "holding", "done", "failed")
 SITE_STATES = ("streaming", "stale", "missing")
 CALIBRATION_POSES = ("tpose", "npose")
@@ -45,10 +45,6 @@ MAX_ERROR_TEXT = 500
 _UNPACK_LIMITS = dict(max_str_len=4096, max_bin_len=1024, max_array_len=1024, max_map_len=64,
                       max_ext_len=0)
 
-# frames.py owns the conventions; both are sign flips, so read them off once as numpy
-# vectors for the per-frame fast path (tests check it equals frames.py on every input).
-_UNITY_QUAT_SIGN = frames.model_to_unity_quat(torch.ones(4, dtype=torch.float64)).numpy()
-_UNITY_POS_SIGN = frames.model_to_unity_position(torch.ones(3, dtype=torch.float64)).numpy()
 
 _pack = functools.partial(msgpack.packb, use_bin_type=True, use_single_float=True)
 
@@ -151,7 +147,7 @@ def convert_positions(p, shape: tuple, convention: str, what: str = "positions")
         raise ValueError(f"{what} has shape {p.shape}, expected {shape}")
     if not np.isfinite(p).all():
         raise ValueError(f"{what} is not finite")
-    return (p * _UNITY_POS_SIGN if convention == "unity" else p) + 0.0  # no -0.0
+    return conventions.positions(p, convention)  # the table (conventions.py); no -0.0
 
 
 def convert_quats(q, convention: str, what: str = "quaternions") -> np.ndarray:
@@ -165,8 +161,7 @@ def convert_quats(q, convention: str, what: str = "quaternions") -> np.ndarray:
     n = np.sqrt((q * q).sum(-1, keepdims=True))
     if (n < 1e-6).any():
         raise ValueError(f"{what} has a zero quaternion")
-    q = q / n
-    return (q * _UNITY_QUAT_SIGN if convention == "unity" else q) + 0.0
+    return conventions.quats(q / n, convention)
 
 
 def _joint_quats(q, convention: str) -> np.ndarray:

@@ -12,7 +12,9 @@ Per frame it sends
   offset (receivers mostly use only the Hips position), rotation relative to the T-pose
   (VRM avatars, whose bones are identity in T-pose, take it as is);
 - ``/VMC/Ext/OK loaded calibration_state calibration_mode tracking`` (the four-int form of
-  VMC 2.7; older receivers read the first int) and ``/VMC/Ext/T seconds``.
+  VMC 2.7; older receivers read the first int) and ``/VMC/Ext/T seconds``: seconds since the
+  output opened (the server's start), so the float32 keeps ~1 us precision for hours, not
+  seconds-since-boot that loses it on a machine up for days.
 
 Bundles are split to stay within one unfragmented UDP datagram (1472 bytes on a 1500-byte
 MTU). :class:`RateCap` limits the send rate (receivers choke on a few hundred Hz); the
@@ -163,15 +165,16 @@ class OSCUDPSender:
         def error_received(self, exc):
             self.errors += 1
 
-    def __init__(self, transport, protocol):
+    def __init__(self, transport, protocol, address: str = ""):
         self.transport, self.protocol, self.sent = transport, protocol, 0
+        self.address = address
 
     @classmethod
     async def open(cls, host: str = VMC_HOST, port: int = VMC_PORT) -> "OSCUDPSender":
         loop = asyncio.get_running_loop()
         transport, protocol = await loop.create_datagram_endpoint(cls._Protocol,
                                                                   remote_addr=(host, port))
-        return cls(transport, protocol)
+        return cls(transport, protocol, f"{host}:{port}")
 
     def send(self, datagrams: Iterable[bytes]) -> None:
         for d in datagrams:
@@ -185,20 +188,26 @@ class OSCUDPSender:
 class VMCOutput:
     """One performer to one VMC receiver, rate-capped."""
 
-    def __init__(self, sender: OSCUDPSender, max_hz: float | None = 60.0):
-        self.sender, self.cap = sender, RateCap(max_hz)
+    def __init__(self, sender: OSCUDPSender, max_hz: float | None = 60.0, t0: float = 0.0):
+        self.sender, self.cap, self.t0 = sender, RateCap(max_hz), t0
 
     @classmethod
     async def open(cls, host: str = VMC_HOST, port: int = VMC_PORT,
-                   max_hz: float | None = 60.0) -> "VMCOutput":
-        return cls(await OSCUDPSender.open(host, port), max_hz)
+                   max_hz: float | None = 60.0, t0: float = 0.0) -> "VMCOutput":
+        """``t0``: the server clock's start; ``/VMC/Ext/T`` is the time since it."""
+        return cls(await OSCUDPSender.open(host, port), max_hz, t0)
 
-    def submit(self, pose: PerformerPose, rest_offsets, t: float) -> bool:
-        """Send this frame unless the rate cap says wait; True when sent."""
+    def submit(self, pose: PerformerPose, info, t: float) -> bool:
+        """Send this frame unless the rate cap says wait; True when sent. ``info``: the
+        performer (``PerformerInfo``, its rest offsets), or the (24, 3) rest offsets."""
         if not self.cap.ready(t):
             return False
-        self.sender.send(encode_vmc(pose, rest_offsets, t))
+        offsets = getattr(info, "rest_offsets", info)
+        self.sender.send(encode_vmc(pose, offsets, t - self.t0))
         return True
+
+    def describe(self) -> str:
+        return f"udp -> {self.sender.address} (VMC: VSeeFace, Warudo, VNyan, ...)"
 
     def close(self) -> None:
         self.sender.close()

@@ -1,12 +1,25 @@
 """VRChat OSC trackers output: up to 8 trackers (and optionally the head) in world space.
 
 VRChat listens on UDP 9000 for ``/tracking/trackers/N/position (x y z)`` and
-``/tracking/trackers/N/rotation (x y z)``: Unity's frame, metres, Euler angles in degrees
-in Unity's order (Z first, then X, then Y about the fixed axes, so ``R = Ry @ Rx @ Rz``).
-Ids follow SlimeVR: 1 hip, 2/3 feet, 4/5 knees, 6 chest, 7/8 elbows. Each tracker sits on
-a joint and turns with the segment that starts there (pelvis, ankles, shanks, upper chest,
-forearms); VRChat's calibration finds each tracker's offset to its body part, so any rigid
-choice works. ``/tracking/trackers/head/...`` (optional) helps VRChat align the sender's
+``/tracking/trackers/N/rotation (x y z)``, N = 1..8: Unity's frame, metres, Euler angles in
+degrees in Unity's order (Z first, then X, then Y about the fixed axes, so ``R = Ry @ Rx @ Rz``).
+VRChat's OSC-trackers page names the body parts a full-body set covers: hip, chest, feet,
+knees and elbows; the numbers carry no meaning to VRChat (its calibration matches trackers
+to body parts by where they are), so the default numbering is SlimeVR-Server's: 1 hip,
+2/3 left/right foot, 4/5 left/right knee, 6 chest, 7/8 left/right elbow.
+
+Each tracker sits on a joint and turns with a bone, as a strapped-on tracker would:
+
+| part | position | rotation (SlimeVR-Server's choice) |
+|---|---|---|
+| hip | pelvis | pelvis |
+| chest | spine3 (upper chest) | spine3 |
+| left/right_foot | ankle | the foot (ankle joint) |
+| left/right_knee | knee | the thigh (hip joint) |
+| left/right_elbow | elbow | the upper arm (shoulder joint) |
+
+The set and its numbering are the ``trackers`` option (a list of part names, the i-th is
+tracker i). ``/tracking/trackers/head/...`` (optional) lets VRChat align the sender's
 tracking space with its own.
 
 Pure encoder plus the shared thin UDP transport (:class:`fip_bridge.outputs.vmc.OSCUDPSender`).
@@ -22,11 +35,32 @@ from .protocol import convert_positions, convert_quats
 from .vmc import MAX_DATAGRAM, OSCTemplate, OSCUDPSender, RateCap, pack_bundles
 
 VRCHAT_HOST, VRCHAT_PORT = "127.0.0.1", 9000
-TRACKERS: tuple[tuple[str, str], ...] = (   # (VRChat tracker id, SMPL joint)
-    ("1", "pelvis"), ("2", "L_ankle"), ("3", "R_ankle"), ("4", "L_knee"), ("5", "R_knee"),
-    ("6", "spine3"), ("7", "L_elbow"), ("8", "R_elbow"),
-)
+MAX_TRACKERS = 8
+PARTS: dict[str, tuple[str, str]] = {   # body part -> (position joint, rotation joint)
+    "hip": ("pelvis", "pelvis"),
+    "chest": ("spine3", "spine3"),
+    "left_foot": ("L_ankle", "L_ankle"), "right_foot": ("R_ankle", "R_ankle"),
+    "left_knee": ("L_knee", "L_hip"), "right_knee": ("R_knee", "R_hip"),
+    "left_elbow": ("L_elbow", "L_shoulder"), "right_elbow": ("R_elbow", "R_shoulder"),
+}
+DEFAULT_TRACKERS = ("hip", "left_foot", "right_foot", "left_knee", "right_knee", "chest",
+                    "left_elbow", "right_elbow")
 HEAD_JOINT = "head"
+# (VRChat tracker id, body part) of the default set
+TRACKERS: tuple[tuple[str, str], ...] = tuple((str(i + 1), p) for i, p in enumerate(DEFAULT_TRACKERS))
+
+
+def check_trackers(parts) -> tuple[str, ...]:
+    """A list of body parts (or one string joined by '+', for the command line) -> a tuple;
+    ValueError naming the known parts."""
+    if isinstance(parts, str):
+        parts = [p for p in parts.split("+") if p]
+    if not isinstance(parts, (list, tuple)) or not 1 <= len(parts) <= MAX_TRACKERS:
+        raise ValueError(f"expected 1-{MAX_TRACKERS} body parts, e.g. hip+left_foot+right_foot")
+    bad = [p for p in parts if p not in PARTS]
+    if bad or len(set(parts)) != len(parts):
+        raise ValueError(f"{bad or 'a repeated part'}: parts are {', '.join(PARTS)} (each once)")
+    return tuple(parts)
 
 
 def unity_euler_degrees(m: np.ndarray) -> np.ndarray:
@@ -43,9 +77,6 @@ def unity_euler_degrees(m: np.ndarray) -> np.ndarray:
     return np.degrees(np.stack((x, y, z), axis=-1)) + 0.0  # no -0.0
 
 
-_JOINTS = [JOINT_INDEX[j] for _, j in TRACKERS] + [JOINT_INDEX[HEAD_JOINT]]
-
-
 def quat_matrices(q: np.ndarray) -> np.ndarray:
     """Unit wxyz quaternions (..., 4) to matrices (..., 3, 3): ``rotations.quat_to_matrix``
     in numpy, since torch's per-call overhead dominates for 9 joints (tested equal)."""
@@ -57,35 +88,41 @@ def quat_matrices(q: np.ndarray) -> np.ndarray:
     ), axis=-1).reshape(np.shape(q)[:-1] + (3, 3))
 
 
-def _unity_world(pose: PerformerPose) -> tuple[list, list]:
-    """World positions and Euler angles (Unity frame) of the tracked joints, in
-    ``TRACKERS`` order then the head; the whole pose is checked."""
+def _unity_world(pose: PerformerPose, parts: tuple[str, ...], head: bool) -> tuple[list, list]:
+    """World positions and Euler angles (Unity frame) of each tracker, in ``parts`` order then
+    the head; the whole pose is checked."""
     pos = convert_positions(pose.world_positions, (NUM_JOINTS, 3), "unity", "world_positions")
     if np.shape(pose.global_quats) != (NUM_JOINTS, 4):
         raise ValueError("global_quats must be (24, 4)")
-    q = convert_quats(pose.global_quats, "unity", "global_quats")[_JOINTS]
-    return pos[_JOINTS].tolist(), unity_euler_degrees(quat_matrices(q)).tolist()
+    pj = [JOINT_INDEX[PARTS[p][0]] for p in parts] + [JOINT_INDEX[HEAD_JOINT]] * head
+    rj = [JOINT_INDEX[PARTS[p][1]] for p in parts] + [JOINT_INDEX[HEAD_JOINT]] * head
+    q = convert_quats(pose.global_quats, "unity", "global_quats")[rj]
+    return pos[pj].tolist(), unity_euler_degrees(quat_matrices(q)).tolist()
 
 
 _TEMPLATES = {t: (OSCTemplate(f"/tracking/trackers/{t}/position", floats=3),
                  OSCTemplate(f"/tracking/trackers/{t}/rotation", floats=3))
-              for t, _ in TRACKERS + (("head", HEAD_JOINT),)}
+              for t in [str(i + 1) for i in range(MAX_TRACKERS)] + ["head"]}
 
 
-def vrchat_messages(pose: PerformerPose, head: bool = False) -> list[bytes]:
-    """Message datagrams: position and rotation of each tracker (and the head when ``head``)."""
-    pos, euler = _unity_world(pose)
+def vrchat_messages(pose: PerformerPose, head: bool = False,
+                    parts: tuple[str, ...] = DEFAULT_TRACKERS) -> list[bytes]:
+    """Message datagrams: position and rotation of tracker i = ``parts[i - 1]`` (and the head
+    when ``head``)."""
+    pos, euler = _unity_world(pose, parts, head)
+    ids = [str(i + 1) for i in range(len(parts))] + ["head"] * head
     msgs = []
-    for i, (tracker, _) in enumerate(TRACKERS + ((("head", HEAD_JOINT),) if head else ())):
+    for i, tracker in enumerate(ids):
         position, rotation = _TEMPLATES[tracker]
         msgs += (position(*pos[i]), rotation(*euler[i]))
     return msgs
 
 
 def encode_vrchat(pose: PerformerPose, head: bool = False, bundle: bool = False,
-                  max_bytes: int = MAX_DATAGRAM) -> list[bytes]:
+                  max_bytes: int = MAX_DATAGRAM,
+                  parts: tuple[str, ...] = DEFAULT_TRACKERS) -> list[bytes]:
     """One frame as datagrams: one message each (what VRChat documents), or bundles."""
-    msgs = vrchat_messages(pose, head)
+    msgs = vrchat_messages(pose, head, parts)
     return pack_bundles(msgs, max_bytes) if bundle else msgs
 
 
@@ -93,21 +130,27 @@ class VRChatOutput:
     """One performer to VRChat, rate-capped."""
 
     def __init__(self, sender: OSCUDPSender, max_hz: float | None = 60.0, head: bool = False,
-                 bundle: bool = False):
+                 bundle: bool = False, parts: tuple[str, ...] = DEFAULT_TRACKERS):
         self.sender, self.cap, self.head, self.bundle = sender, RateCap(max_hz), head, bundle
+        self.parts = check_trackers(parts)
 
     @classmethod
     async def open(cls, host: str = VRCHAT_HOST, port: int = VRCHAT_PORT,
                    max_hz: float | None = 60.0, head: bool = False,
-                   bundle: bool = False) -> "VRChatOutput":
-        return cls(await OSCUDPSender.open(host, port), max_hz, head, bundle)
+                   bundle: bool = False, parts: tuple[str, ...] = DEFAULT_TRACKERS) -> "VRChatOutput":
+        return cls(await OSCUDPSender.open(host, port), max_hz, head, bundle, parts)
 
-    def submit(self, pose: PerformerPose, t: float) -> bool:
-        """Send this frame unless the rate cap says wait; True when sent."""
+    def submit(self, pose: PerformerPose, info=None, t: float = 0.0) -> bool:
+        """Send this frame unless the rate cap says wait; True when sent (``info``, the
+        performer, is not needed: trackers are world poses)."""
         if not self.cap.ready(t):
             return False
-        self.sender.send(encode_vrchat(pose, self.head, self.bundle))
+        self.sender.send(encode_vrchat(pose, self.head, self.bundle, parts=self.parts))
         return True
+
+    def describe(self) -> str:
+        return (f"udp -> {self.sender.address} (VRChat OSC trackers: "
+                f"{', '.join(f'{i + 1} {p}' for i, p in enumerate(self.parts))})")
 
     def close(self) -> None:
         self.sender.close()

@@ -13,7 +13,9 @@ event loop; dropped when the key is absent). Transports never look inside the by
 - ``parsers``: a list the transport appends each parser it makes to (for stats)
 - ``conventions``: a dict of ``Conventions`` fields overriding the format's declared ones
   (a DIY sender in g, say)
-- UDP: ``host`` (default 127.0.0.1: listen beyond it only when asked), ``port`` (0: any free
+- UDP: ``host`` (the registry's default is :func:`sensor_host`: every interface, as
+  SlimeVR-Server listens, so trackers and ESP32s on the LAN reach it and their broadcast
+  handshakes arrive; a transport given no host keeps to 127.0.0.1), ``port`` (0: any free
   one), ``on_ready`` (called with the bound address)
 - serial: ``port`` (device path), ``baudrate`` (115200), ``reconnect_s`` (0.5), ``on_ready``
   (called with the port path at start), ``on_status`` (called with ``"connected"`` /
@@ -23,6 +25,7 @@ event loop; dropped when the key is absent). Transports never look inside the by
 from __future__ import annotations
 
 import asyncio
+import os
 import threading
 import time
 from collections import OrderedDict
@@ -34,6 +37,14 @@ from .wire.conventions import Conventions
 
 MAX_PEERS = 64  # per-address parsers kept by a UDP input (the least recently heard dropped)
 POLL_S = 0.25   # how often parsers with timers (SlimeVR heartbeats) get ``poll(now)``
+LAN_HOST = "0.0.0.0"
+HOST_ENV = "FIP_BRIDGE_SENSOR_HOST"  # overrides the default (tests keep to 127.0.0.1)
+
+
+def sensor_host() -> str:
+    """Where network sensor inputs listen unless their ``host`` says otherwise: every interface
+    (devices reach the server over Wi-Fi), or ``$FIP_BRIDGE_SENSOR_HOST``."""
+    return os.environ.get(HOST_ENV) or LAN_HOST
 
 
 def _parser(config: dict, parser_cls, **kw):

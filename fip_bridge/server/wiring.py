@@ -1,5 +1,6 @@
 """The Server's inputs and outputs: sensor transports in (with their OSC commands and
-malformed-packet counts), VMC and VRChat out.
+malformed-packet counts), the outputs out, both through their registries (no per-type code
+here: ``sensors.registry`` and ``outputs.registry``).
 
 A mixin, not a class of its own, so ``Server`` keeps one set of state: it uses the server's
 ``cfg``, ``clock``, ``engine``, ``stats``, ``parsers``, ``input_addrs``, ``outputs``,
@@ -9,8 +10,12 @@ A mixin, not a class of its own, so ``Server`` keeps one set of state: it uses t
 from __future__ import annotations
 
 import asyncio
+import logging
 
 from ..outputs import protocol as proto
+
+log = logging.getLogger("fip_bridge.server")
+MAX_DEVICES = 4096   # devices the site assigner remembers
 
 
 class InputsOutputs:
@@ -25,9 +30,10 @@ class InputsOutputs:
         conf = {**spec.defaults, **d, "clock": self.clock, "parsers": parsers,
                 "on_ready": lambda addr, n=d["name"]: self.input_addrs.__setitem__(n, addr),
                 "on_commands": lambda cmds, n=d["name"]: self._on_input_commands(n, cmds)}
+        on_samples = self._assigning(d, parsers)
         while not self._stop.is_set():
             try:
-                await spec.run(conf, self._on_samples, self._stop)
+                await spec.run(conf, on_samples, self._stop)
                 return
             except asyncio.CancelledError:
                 raise
@@ -35,6 +41,34 @@ class InputsOutputs:
                 self.stats["input_errors"] += 1
                 self._ratelog(f"input:{d['name']}", "input %s failed: %s (retrying)", d["name"], e)
                 await asyncio.sleep(1.0)
+
+    def _assigning(self, d: dict, parsers: list):
+        """The input's ``on_samples``: a device heard for the first time goes through the
+        site assigner (``assign.py``: zero-config from announced positions, or the config line
+        to paste) before the engine routes it; a device left unassigned is looked at again
+        once a second, in case its position is announced later."""
+        from .assign import SiteAssigner
+        if getattr(self, "assigner", None) is None:
+            self.assigner = SiteAssigner(self.cfg.performers)
+        pid, recheck = int(d.get("performer", 0)), {}
+
+        def on_samples(samples) -> None:
+            decided = self.assigner.decided
+            for s in samples:
+                key = (s.input, s.device)
+                state = decided.get(key)
+                if state is None and len(decided) >= MAX_DEVICES:
+                    continue   # a flood of bogus ids: the engine counts them unrouted
+                if state is None or (state == "" and self.clock() >= recheck.get(key, 0.0)):
+                    recheck[key] = self.clock() + 1.0
+                    announced, part = _announced(parsers, s.device)
+                    line, changed = self.assigner.see(s.input, s.device, announced, pid, part)
+                    if changed:
+                        self.engine.forget_route(s.input, s.device)
+                    if line:
+                        (log.info if changed else log.warning)("%s", line)
+            self._on_samples(samples)
+        return on_samples
 
     def _on_input_commands(self, input_name: str, commands) -> None:
         """Commands from an input (OSC ``/fip/<performer>/calibrate``, ``.../yaw_reset``): the
@@ -72,25 +106,48 @@ class InputsOutputs:
 
     def _submit(self, d: dict, out, pose, t: float) -> None:
         try:
-            if d["type"] == "vmc":
-                out.submit(pose, self.engine.by_id[pose.performer].info().rest_offsets, t)
-            else:
-                out.submit(pose, t)
+            out.submit(pose, self._info(pose.performer), t)
         except (OSError, ValueError) as e:
             self._ratelog(f"output:{d['name']}", "output %s: %s", d["name"], e)
 
+    def _info(self, pid: int):
+        """The performer's ``PerformerInfo``, rebuilt only when its body or calibration
+        changed (it runs forward kinematics)."""
+        p = self.engine.by_id[pid]
+        key = (id(p.rest), p.calibration is not None, p.cfg.name)
+        cache = self.__dict__.setdefault("_infos", {})
+        hit = cache.get(pid)
+        if hit is None or hit[0] != key:
+            hit = cache[pid] = (key, p.info())
+        return hit[1]
+
     async def _open_output(self, d: dict) -> None:
-        if d["type"] == "vmc":
-            from ..outputs.vmc import VMC_HOST, VMC_PORT, VMCOutput
-            out = await VMCOutput.open(d.get("host", VMC_HOST), int(d.get("port", VMC_PORT)),
-                                       d.get("rate_hz", 60.0))
-        elif d["type"] == "vrchat":
-            from ..outputs.vrchat import VRCHAT_HOST, VRCHAT_PORT, VRChatOutput
-            out = await VRChatOutput.open(d.get("host", VRCHAT_HOST), int(d.get("port", VRCHAT_PORT)),
-                                          d.get("rate_hz", 60.0), bool(d.get("head", False)))
-        else:
-            raise ValueError(f"unknown output type {d['type']!r} (vmc, vrchat)")
+        from ..outputs.registry import check_output, get_output
+        t0 = self.__dict__.setdefault("_t0", self.clock())  # VMC time counts from here
+        out = await get_output(d["type"]).open(check_output(d), t0)  # defaults for code-made configs
         self.outputs.append((d, out))
+
+    def _say_calibration(self, pid: int, state: str, remaining: float, message: str) -> None:
+        """Calibration in the terminal as on the socket: each state once, a failure with
+        what to do."""
+        last = self.__dict__.setdefault("_cal_said", {})
+        if last.get(pid) == (state, message):
+            return
+        last[pid] = (state, message)
+        where = self._cal_path(pid) if hasattr(self, "_cal_path") else None
+        if state == "countdown":
+            log.info("performer %d: calibration: get into the T-pose (or N-pose); hold still "
+                     "from %.1f s from now", pid, remaining)
+        elif state == "holding":
+            log.info("performer %d: calibration: holding, keep still for %.1f s", pid, remaining)
+        elif state == "done":
+            log.info("performer %d: calibrated%s", pid,
+                     f" (saved to {where})" if where is not None else "")
+        elif state == "failed":
+            log.warning("performer %d: calibration failed: %s. Check that all six sensors stream "
+                        "(the viewer's site list), stand still in the pose and calibrate again "
+                        "(the viewer's Calibrate button, or restart with --calibrate)",
+                        pid, message or "no reason given")
 
     def _report_bad_input(self) -> None:
         """Malformed packets and samples from unmapped sensors are counted where they are
@@ -107,6 +164,20 @@ class InputsOutputs:
             ids = self.engine.unrouted_devices()
             self._ratelog("unrouted", "%d samples from sensors no performer maps (e.g. %s): add "
                           "them to a performer's sites", unrouted, ", ".join(ids))
+
+
+def _announced(parsers: list, device: str) -> tuple[str | None, str]:
+    """(the FIP site an input's parser says ``device`` is at, the body part it announced)."""
+    for p in parsers:
+        site = getattr(p, "announced", {}).get(device)
+        if site is not None:
+            return site, site
+    for p in parsers:
+        positions, mac = getattr(p, "positions", None), getattr(p, "mac", None)
+        if positions and mac and device.startswith(mac + ":"):
+            part = positions.get(int(device.rpartition(":")[2]), "")
+            return None, "" if part == "none" else part.replace("_", " ")
+    return None, ""
 
 
 def input_spec(kind: str):

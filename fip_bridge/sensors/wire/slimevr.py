@@ -4,17 +4,25 @@ One parser per tracker (remote address); the transport keeps them apart. Every p
 with i32 type and i64 packet number; a number that is not 0 and not above the last one is
 dropped (SlimeVR-Server's rule; a handshake resets it). Handled packets:
 
-- 3 handshake: i32 board, i32 IMU, i32 MCU, 3 x i32 (unused), i32 firmware build,
-  u8 length + firmware string, 6-byte MAC. Reply: byte 3, "Hey OVR =D 5", zero-padded to
+- 3 handshake: i32 board, i32 IMU, i32 MCU, 3 x i32 (unused), i32 protocol version (the
+  firmware's PROTOCOL_VERSION, which SlimeVR-Server calls the firmware build), u8 length +
+  firmware string, 6-byte MAC. Reply: byte 3, "Hey OVR =D 5", zero-padded to
   64 bytes (as the server); from then on a heartbeat (i32 1, i64 0) every 0.5 s, which the
   tracker answers and which keeps it from timing out (3 s). Time comes from outside: ``feed``'s
   receive time and ``poll(t)``, which the transport calls a few times a second.
-- 15 sensor info: u8 sensor id, u8 status, ...; acknowledged with i32 15, u8 id, u8 status.
+- 15 sensor info: u8 sensor id, u8 status, u8 IMU type, u16 sensor config, u8 rest
+  calibration done, u8 sensor position (SolarXR's BodyPart numbers: 1 head, 5 hip,
+  8/9 left/right lower leg, 14/15 left/right lower arm, ...), u8 data type; older firmware
+  stops after the status. Acknowledged with i32 15, u8 id, u8 status. A position FIP uses
+  lands in ``announced`` (device -> site), which zero-config site assignment reads.
 - 22 feature flags: answered with the server's flags (i32 22, i64 0, byte 0x03: bundles and
   compact bundles supported), after which trackers may bundle their packets.
 - 17 rotation data: u8 sensor id, u8 data type (1 normal; 2 correction, ignored),
   f32 x y z w, u8 accuracy.
-- 4 acceleration: f32 x y z, u8 sensor id (m/s^2, gravity removed, sensor frame).
+- 4 acceleration: f32 x y z, u8 sensor id (m/s^2, gravity removed, sensor frame). Protocol
+  21 and older (firmware v0.6.3 - v0.7.2) send it in a frame turned +90 deg about the
+  sensor's Z from the rotation's; as SlimeVR-Server does for protocol < 22, it is turned
+  back by -90 deg about Z, (x, y, z) -> (y, -x, z), so it is in the rotation's frame.
 - 23 rotation and acceleration: u8 sensor id, i16 x y z w / 32768, i16 ax ay az / 128.
 - 100 bundle: repeated (u16 length, packet without its number); 101 bundle v2: repeated
   (u8 length, u8 type, payload).
@@ -49,6 +57,17 @@ _ROTACC = struct.Struct(">B7h")
 
 T_HANDSHAKE, T_ACC, T_SENSOR_INFO, T_FEATURES, T_ROT, T_ROTACC = 3, 4, 15, 22, 17, 23
 T_BUNDLE, T_BUNDLE2 = 100, 101
+ACC_FRAME_FIXED = 22        # the first protocol whose acceleration is in the rotation's frame
+# SlimeVR's sensor positions (SolarXR BodyPart) -> name; those FIP has a site for -> the site.
+BODY_PARTS = {0: "none", 1: "head", 2: "neck", 3: "chest", 4: "waist", 5: "hip",
+              6: "left_upper_leg", 7: "right_upper_leg", 8: "left_lower_leg",
+              9: "right_lower_leg", 10: "left_foot", 11: "right_foot", 14: "left_lower_arm",
+              15: "right_lower_arm", 16: "left_upper_arm", 17: "right_upper_arm",
+              18: "left_hand", 19: "right_hand", 20: "left_shoulder", 21: "right_shoulder",
+              22: "upper_chest", 23: "left_hip", 24: "right_hip"}
+FIP_SITES = {"head": "head", "hip": "pelvis", "left_lower_arm": "left_forearm",
+             "right_lower_arm": "right_forearm", "left_lower_leg": "left_shank",
+             "right_lower_leg": "right_shank"}
 
 
 class SlimeVRParser(WireParser):
@@ -62,6 +81,9 @@ class SlimeVRParser(WireParser):
         self.fallback_id = fallback_id
         self.mac: str | None = None          # None until the handshake
         self.firmware = ""
+        self.protocol = 0                     # from the handshake; 0: not sent (old firmware)
+        self.positions: dict[int, str] = {}   # sensor id -> announced body part
+        self.announced: dict[str, str] = {}   # device -> FIP site, for the positions FIP uses
         self._last_number = 0
         self._acc: dict[int, tuple] = {}      # latest acceleration per sensor id
         self._pending: dict[int, tuple] = {}  # rotation waiting for its acceleration
@@ -119,6 +141,7 @@ class SlimeVRParser(WireParser):
     def _handshake(self, body: bytes, t_recv: float) -> None:
         # Lenient like SlimeVR-Server: old firmware sends less; without a MAC the fallback id.
         mac = b""
+        self.protocol = _HANDSHAKE.unpack_from(body)[6] if len(body) >= _HANDSHAKE.size else 0
         if len(body) > _HANDSHAKE.size:
             n = body[_HANDSHAKE.size]
             fw_end = _HANDSHAKE.size + 1 + n
@@ -129,6 +152,8 @@ class SlimeVRParser(WireParser):
         self._last_number = 0
         self._acc.clear()
         self._pending.clear()
+        self.positions.clear()
+        self.announced.clear()
         self._count("handshakes")
         self._reply(HANDSHAKE_REPLY)
         self._last_heartbeat = self._last_recv = t_recv
@@ -166,7 +191,7 @@ class SlimeVRParser(WireParser):
             if len(p) < _ACC.size:
                 self._malformed("bad_acceleration")
                 return
-            acc = _ACC.unpack_from(p, 0)
+            acc = self._acc_frame(_ACC.unpack_from(p, 0))
             sid = p[_ACC.size] if len(p) > _ACC.size else 0  # owoTrack omits the id
             self._acc[sid] = acc
             rot = self._pending.pop(sid, None)
@@ -178,16 +203,34 @@ class SlimeVRParser(WireParser):
                 return
             sid, x, y, z, w, ax, ay, az = _ROTACC.unpack_from(p, 0)
             self._emit(sid, (x / 32768, y / 32768, z / 32768, w / 32768),
-                       (ax / 128, ay / 128, az / 128), out, t_recv)
+                       self._acc_frame((ax / 128, ay / 128, az / 128)), out, t_recv)
         elif ptype == T_SENSOR_INFO:
             if len(p) < 2:
                 self._malformed("bad_sensor_info")
                 return
+            if len(p) >= 7:
+                self._position(p[0], p[6])
             self._reply(struct.pack(">iBB", T_SENSOR_INFO, p[0], p[1]))
         elif ptype == T_FEATURES:
             self._reply(FEATURES_REPLY)
         else:
             self._count("ignored_packets")
+
+    def _acc_frame(self, acc: tuple) -> tuple:
+        """Acceleration in the rotation's sensor frame: protocol < 22 turned by -90 deg about Z."""
+        if self.protocol >= ACC_FRAME_FIXED:
+            return acc
+        x, y, z = acc
+        return (y, -x, z)
+
+    def _position(self, sid: int, code: int) -> None:
+        part = BODY_PARTS.get(code, "none")
+        self.positions[sid] = part
+        device = f"{self.mac}:{sid}"
+        if part in FIP_SITES:
+            self.announced[device] = FIP_SITES[part]
+        else:
+            self.announced.pop(device, None)
 
     def _rotation(self, sid: int, rot: tuple, out: list, t_recv: float) -> None:
         if sid not in self._acc:
@@ -207,7 +250,8 @@ class SlimeVRParser(WireParser):
 # -- the tracker side, for tests and simulators ---------------------------------------------
 
 def encode_handshake(number: int, mac: bytes, firmware: str = "fip-bridge-sim",
-                     build: int = 19, board: int = 0, imu: int = 0, mcu: int = 0) -> bytes:
+                     build: int = 22, board: int = 0, imu: int = 0, mcu: int = 0) -> bytes:
+    """``build``: the protocol version (21: acceleration in the turned frame)."""
     fw = firmware.encode("ascii")
     return (_HEAD.pack(T_HANDSHAKE, number) + _HANDSHAKE.pack(board, imu, mcu, 0, 0, 0, build)
             + bytes((len(fw),)) + fw + bytes(mac))
@@ -219,3 +263,10 @@ def encode_rotation(number: int, sensor_id: int, xyzw, accuracy: int = 0) -> byt
 
 def encode_acceleration(number: int, sensor_id: int, acc) -> bytes:
     return _HEAD.pack(T_ACC, number) + _ACC.pack(*acc) + bytes((sensor_id,))
+
+
+def encode_sensor_info(number: int, sensor_id: int, position: int, status: int = 1,
+                       imu: int = 0) -> bytes:
+    """Packet 15 as the firmware lays it out (``position``: a ``BODY_PARTS`` number)."""
+    return (_HEAD.pack(T_SENSOR_INFO, number)
+            + struct.pack(">BBBHBBB", sensor_id, status, imu, 0, 0, position, 0))

@@ -1,0 +1,128 @@
+"""The outputs, found by name, as the sensor inputs are (``sensors/registry.py``).
+
+An output is an :class:`OutputSpec`: its name, its options (checked where the config is
+read) and ``async open(config, t0) -> Output``; every ``Output`` has the same three methods:
+
+- ``submit(pose, info, t) -> bool``: one performer's pose (``PerformerPose``), that performer
+  (``PerformerInfo``: name, body, rest offsets) and the server clock in seconds; False when
+  its rate cap held the frame back;
+- ``describe() -> str``: where it sends, for the startup lines;
+- ``close()``.
+
+``t0`` is the server clock at start (VMC's ``/VMC/Ext/T`` counts from it). A new target
+(Godot, Unreal Live Link) is one module with an encoder and one ``OutputSpec``: registered
+here, or from a plugin through the entry-point group ``fip_bridge.outputs``. Coordinate
+conventions per target are the table in ``conventions.py``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from typing import Awaitable, Callable
+
+from ..options import Option, boolean, check_options, host_address, number, port_number
+
+GROUP = "fip_bridge.outputs"
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    name: str
+    description: str
+    options: dict[str, Option]
+    open: Callable[[dict, float], Awaitable[object]]   # async open(config, t0) -> Output
+
+
+def _performer_option():
+    return Option(number(0, 2 ** 31 - 1, integer=True), 0, "the performer it sends")
+
+
+def _rate_option():
+    return Option(number(1, 1000), 60.0, "the most frames per second it sends")
+
+
+async def _open_vmc(c: dict, t0: float):
+    from .vmc import VMCOutput
+    return await VMCOutput.open(c["host"], c["port"], c["rate_hz"], t0)
+
+
+async def _open_vrchat(c: dict, t0: float):
+    from .vrchat import VRChatOutput
+    return await VRChatOutput.open(c["host"], c["port"], c["rate_hz"], c["head"], c["bundle"],
+                                   c["trackers"])
+
+
+def _trackers(v):
+    from .vrchat import check_trackers
+    return check_trackers(v)
+
+
+def _builtin() -> dict[str, OutputSpec]:
+    from .vmc import VMC_HOST, VMC_PORT
+    from .vrchat import DEFAULT_TRACKERS, VRCHAT_HOST, VRCHAT_PORT
+    return {s.name: s for s in (
+        OutputSpec("vmc", "VMC protocol (OSC/UDP) to VSeeFace, Warudo, VNyan, EVMC4U", {
+            "host": Option(host_address, VMC_HOST, "the receiver's address"),
+            "port": Option(port_number, VMC_PORT, "the receiver's port (VMC: 39539)"),
+            "rate_hz": _rate_option(), "performer": _performer_option(),
+        }, _open_vmc),
+        OutputSpec("vrchat", "VRChat OSC trackers", {
+            "host": Option(host_address, VRCHAT_HOST, "VRChat's address"),
+            "port": Option(port_number, VRCHAT_PORT, "VRChat's OSC port (9000)"),
+            "rate_hz": _rate_option(), "performer": _performer_option(),
+            "head": Option(boolean, False, "also send /tracking/trackers/head (space alignment)"),
+            "bundle": Option(boolean, False, "OSC bundles instead of one message a datagram"),
+            "trackers": Option(_trackers, DEFAULT_TRACKERS,
+                               "body parts of trackers 1..8, a list or joined by '+'"),
+        }, _open_vrchat),
+    )}
+
+
+_cache: dict[str, OutputSpec] | None = None
+
+
+def _load() -> dict[str, OutputSpec]:
+    global _cache
+    if _cache is None:
+        found = _builtin()
+        for ep in entry_points(group=GROUP):
+            if ep.name in found:
+                log.warning("output plugin %r (%s) ignored: the name is taken", ep.name, ep.value)
+                continue
+            try:
+                spec = ep.load()
+                spec = spec if isinstance(spec, OutputSpec) else spec()
+                if not isinstance(spec, OutputSpec):
+                    raise TypeError(f"{ep.value} is not an OutputSpec")
+            except Exception as e:  # a broken plugin must not stop the others
+                log.warning("output plugin %r (%s) skipped: %s", ep.name, ep.value, e)
+                continue
+            found[ep.name] = spec
+        _cache = found
+    return _cache
+
+
+def available_outputs() -> list[str]:
+    return sorted(_load())
+
+
+def get_output(name: str) -> OutputSpec:
+    specs = _load()
+    if name not in specs:
+        raise KeyError(f"unknown output type {name!r}; known: {', '.join(sorted(specs))}")
+    return specs[name]
+
+
+def check_output(d: dict) -> dict:
+    """A raw ``[[output]]`` table -> its checked config (defaults filled in, ``type`` kept);
+    ``KeyError`` for an unknown type, ``ValueError("key: ...")`` for a bad option."""
+    spec = get_output(d["type"])
+    out = check_options({k: v for k, v in d.items() if k != "name"},
+                        spec.options, f"output {spec.name!r}")
+    out["type"] = d["type"]
+    if "name" in d:
+        out["name"] = d["name"]
+    return out
