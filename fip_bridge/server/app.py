@@ -224,6 +224,7 @@ class Server(InputsOutputs):
             if ev[0] == "calibration":
                 _, pid, state, remaining, message = ev
                 self._broadcast(proto.encode_calibration(pid, state, remaining, message))
+                self._say_calibration(pid, state, remaining, message)  # the terminal too
             elif ev[0] == "calibrated":
                 self._save_calibration(ev[1], ev[2])
                 self._broadcast_performers()

@@ -150,17 +150,20 @@ def _performer(d: dict, k: int) -> PerformerConfig:
 
 
 def _endpoint(d: dict, kind: str, k: int) -> dict:
+    """An input or output table, checked by the type that owns it (each declares its
+    options: ``sensors.registry``, ``outputs.registry``)."""
+    where = f"{kind}[{k}]"
     if not isinstance(d, dict) or not isinstance(d.get("type"), str):
-        raise ConfigError(f"{kind}[{k}]: expected a table with a string `type`")
-    d = dict(d)
-    d.setdefault("name", d["type"])
-    host = d.get("host", "127.0.0.1")
-    if not isinstance(host, str):
-        raise ConfigError(f"{kind}[{k}].host: expected a string")
-    port = d.get("port")
-    if port is not None and (isinstance(port, bool) or not isinstance(port, int) or not 0 <= port < 65536):
-        raise ConfigError(f"{kind}[{k}].port: expected 0..65535, got {port!r}")
-    return d
+        raise ConfigError(f"{where}: expected a table with a string `type`")
+    from ..outputs.registry import check_output
+    from ..sensors.registry import check_input
+    from .wiring import input_spec
+    try:
+        out = check_input(d, input_spec(d["type"])) if "input" in kind else check_output(d)
+    except (KeyError, ValueError) as e:
+        raise ConfigError(f"{where}: {e.args[0]}") from None
+    out.setdefault("name", out["type"])
+    return out
 
 
 def from_dict(data: dict) -> ServerConfig:

@@ -121,6 +121,10 @@ class Engine:
         """Some ``input:device`` ids that no performer maps (for the log)."""
         return [f"{i}:{d}" for (i, d), hit in self._route.items() if hit is None][:limit]
 
+    def forget_route(self, input_name: str, device: str) -> None:
+        """A performer's sites changed for this device (zero-config assignment): route anew."""
+        self._route.pop((input_name, device), None)
+
     def route(self, input_name: str, device: str):
         key = (input_name, device)
         if key not in self._route:
