@@ -11,13 +11,14 @@ from fip_bridge.body import rotations as R
 from fip_bridge.model import FIP, FIPStream
 from fip_bridge.outputs import pose as P
 from fip_bridge.outputs.protocol import Calibrate, SetMeasurements, YawReset
-from fip_bridge.sensors.calibration import Calibration
+from fip_bridge.sensors.calibration import Calibration, CalibrationState
 from fip_bridge.sensors.sample import SensorSample
 from fip_bridge.server.config import (ConfigError, DEFAULT_MEASUREMENTS, PerformerConfig,
                                       ServerConfig, apply_overrides, default_sites, from_dict,
                                       load_config, parse_spec)
 from fip_bridge.server.demo_clip import DEMO_PATH
 from fip_bridge.server.engine import Engine, EngineError
+from fip_bridge.server.events import Calibrated, CalibrationProgress
 from fip_bridge.server.recording import iter_records, record_samples
 from server_fixtures import SITES, motion
 
@@ -47,7 +48,8 @@ def test_batched_calibration_equals_calibration_apply():
     for pid in range(3):
         e.ingest(samples(pid, 5), 0.1)
     frames = [p.assembler.frame(0.1) for p in e.performers]
-    ori, acc = e._calibrated(frames)
+    ori, acc = e._calibrated(np.stack([fr.ori for fr in frames]), np.stack([fr.acc for fr in frames]))
+    ori, acc = torch.from_numpy(ori), torch.from_numpy(acc)
     for p, fr in zip(e.performers, frames):
         o, a = (p.calibration or Calibration()).apply(fr.ori, fr.acc)
         assert torch.allclose(ori[p.index], o, atol=1e-6) and torch.allclose(acc[p.index], a, atol=1e-5)
@@ -156,8 +158,9 @@ def test_calibration_on_the_demo_clip_undoes_mounting_and_heading():
     assert flags[-1] == 0
     assert np.degrees(R.rotation_angle(ori.double()).max().item()) < 0.5
     assert acc.abs().max() < 1e-3
-    states = [ev[2] for ev in e.events if ev[0] == "calibration"]
-    assert states[-1] == "done"
+    states = [ev.state for ev in e.events if isinstance(ev, CalibrationProgress)]
+    assert states[-1] == CalibrationState.DONE == "done"
+    assert any(isinstance(ev, Calibrated) and ev.performer == 0 for ev in e.events)
 
 
 def test_commands_validate_and_apply():

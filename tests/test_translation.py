@@ -10,7 +10,7 @@ import torch
 from fip_bridge.body import rotations as R
 from fip_bridge.body.joints import POSITION_JOINTS
 from fip_bridge.body.shapes import default_table, skeleton_h0
-from fip_bridge.server.translation import GaitTranslator, leg_length
+from fip_bridge.motion.translation import GaitTranslator, leg_length
 from fip_bridge.train.shards import FRAME_KEYS, ShardWriter, iter_sequences
 from fip_bridge.train.translation_eval import evaluate_translation, ground_truth_inputs
 

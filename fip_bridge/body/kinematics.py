@@ -7,8 +7,10 @@ the default, and the motion importers use the same functions on their source ske
 
 from __future__ import annotations
 
+import functools
 from typing import Sequence
 
+import numpy as np
 import torch
 
 from .joints import PARENTS
@@ -61,3 +63,27 @@ def forward_kinematics(
         p = parents[j]
         pos.append(pos[p] + (glob[..., p, :, :] @ off[..., j, :, None])[..., 0])
     return glob, torch.stack(pos, dim=-2)
+
+
+@functools.lru_cache(maxsize=8)
+def _chains(parents: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """``(parent of each non-root joint, A (J, J - 1))`` with ``A[j, b - 1] = 1`` when bone
+    ``b`` (joint b's offset) lies on the chain from the root to joint ``j``."""
+    a = np.zeros((len(parents), len(parents) - 1), np.float32)
+    for j in range(1, len(parents)):
+        k = j
+        while k > 0:
+            a[j, k - 1] = 1.0
+            k = parents[k]
+    return np.array([max(p, 0) for p in parents[1:]]), a
+
+
+def joint_positions_np(glob: np.ndarray, offsets: np.ndarray, root: np.ndarray,
+                       parents: Sequence[int] = PARENTS) -> np.ndarray:
+    """:func:`forward_kinematics`'s positions from global rotations, numpy, batched, with no
+    per-joint loop: every bone ``G_parent(j) off_j`` at once, then each joint sums the bones
+    down its chain (one matmul). ``glob (..., J, 3, 3)``, ``offsets (..., J, 3)`` (from
+    :func:`rest_offsets`), ``root (..., 3)`` -> ``(..., J, 3)``."""
+    par, chain = _chains(tuple(parents))
+    bones = (glob[..., par, :, :] @ offsets[..., 1:, :, None])[..., 0]
+    return root[..., None, :] + chain.astype(bones.dtype) @ bones

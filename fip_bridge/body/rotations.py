@@ -15,6 +15,7 @@ The one convention used everywhere in fip-bridge:
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 Tensor = torch.Tensor
@@ -92,6 +93,36 @@ def matrix_to_quat(m: Tensor) -> Tensor:
     q = torch.gather(cand, -2, best[..., None].expand(best.shape + (4,))).squeeze(-2)
     return quat_canonical(quat_normalize(q))
 
+
+
+# -- numpy twins for the server's per-frame path (a few microseconds per call where torch
+# -- spends tens on op overhead); the same formulas, held to the torch ones by the tests
+
+def quat_to_matrix_np(q: np.ndarray) -> np.ndarray:
+    """:func:`quat_to_matrix` on numpy arrays (any float dtype, kept)."""
+    q = q / np.maximum(np.sqrt((q * q).sum(-1, keepdims=True)), _EPS)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
+    r = np.stack((1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+                  2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+                  2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)), axis=-1)
+    return r.reshape(q.shape[:-1] + (3, 3))
+
+
+def matrix_to_quat_np(m: np.ndarray) -> np.ndarray:
+    """:func:`matrix_to_quat` on numpy arrays: the largest of the four pivots, ``w >= 0``."""
+    f = m.reshape(-1, 9)
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = f.T
+    t0, t1 = 1 + m00 + m11 + m22, 1 + m00 - m11 - m22   # 4 w^2, 4 x^2
+    t2, t3 = 1 - m00 + m11 - m22, 1 - m00 - m11 + m22   # 4 y^2, 4 z^2
+    a, b, c = m21 - m12, m02 - m20, m10 - m01
+    d, e, g = m01 + m10, m02 + m20, m12 + m21
+    # row k is 4 q_k q: take each matrix's row of the largest pivot, normalise it
+    cand = np.stack((t0, a, b, c, a, t1, d, e, b, d, t2, g, c, e, g, t3)).reshape(4, 4, -1)
+    best = np.stack((t0, t1, t2, t3)).argmax(0)
+    q = cand[best, :, np.arange(len(best))]              # (N, 4)
+    q = q / np.maximum(np.sqrt((q * q).sum(-1, keepdims=True)), _EPS)
+    return np.where(q[:, :1] < 0, -q, q).reshape(m.shape[:-2] + (4,))
 
 def quat_slerp(a: Tensor, b: Tensor, t: Tensor | float) -> Tensor:
     """Spherical interpolation along the shorter arc; ``t`` broadcasts against ``a[..., :1]``."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from ..body.joints import NUM_SENSORS, ROOT_SENSOR
@@ -29,6 +30,7 @@ ACC_SCALE = 30.0  # FIP's reference code divides root-relative accelerations by 
 FEATURES_PER_SENSOR = 12
 NON_ROOT_SENSORS: tuple[int, ...] = tuple(i for i in range(NUM_SENSORS) if i != ROOT_SENSOR)
 _NON_ROOT = torch.tensor(NON_ROOT_SENSORS)
+_NON_ROOT_NP = np.array(NON_ROOT_SENSORS)
 
 
 class NormalizedImu(NamedTuple):
@@ -51,3 +53,15 @@ def normalize(ori: Tensor, acc: Tensor, acc_scale: float = ACC_SCALE) -> Normali
     r = root_t[..., None, :, :] @ ori.index_select(-3, idx)
     x = torch.cat((a, r.flatten(-2)), dim=-1)
     return NormalizedImu(x=x, root_ori=root)
+
+
+def normalize_np(ori: np.ndarray, acc: np.ndarray, acc_scale: float = ACC_SCALE):
+    """:func:`normalize` on numpy arrays for the server's per-frame path, no checks (its
+    inputs are already checked sample by sample): ``ori (..., 6, 3, 3)``, ``acc (..., 6, 3)``
+    -> ``(x (..., 5, 12), R_root (..., 3, 3))``."""
+    root = ori[..., ROOT_SENSOR, :, :]
+    root_t = np.swapaxes(root, -1, -2)[..., None, :, :]
+    rel = acc[..., _NON_ROOT_NP, :] - acc[..., ROOT_SENSOR:ROOT_SENSOR + 1, :]
+    a = (root_t @ rel[..., None])[..., 0] / acc_scale
+    r = root_t @ ori[..., _NON_ROOT_NP, :, :]
+    return np.concatenate((a, r.reshape(r.shape[:-2] + (9,))), axis=-1), root

@@ -10,6 +10,7 @@ from .fip import (
     FIP, HalfBodyRegressor, InitialLeafRegressor, SharedIntegralRegressor, TPoseRegressor,
     TreeIKSolver, MLPIKSolver,
 )
+from . import onnx_export  # noqa: F401,E402  (registers FastFIPStream's ONNX Runtime backend)
 from .stream import (
     ARCHITECTURES, DEFAULT_CHECKPOINT, FIPStream, load_checkpoint, load_default, make_stream,
     resolve_checkpoint, save_checkpoint,

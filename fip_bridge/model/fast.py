@@ -335,6 +335,22 @@ class FastFIPStream:
         self.w.eye = torch.eye(3).expand(measurements.shape[0], 1, 3, 3)
         return {"skeleton": enc["skeleton"], "initial_leaves": enc["initial_leaves"]}
 
+    def reset_rows(self, idx, measurements: Tensor, initial_pose: Tensor) -> None:
+        """Restart performers ``idx`` only (their context from ``measurements (k, 4)`` and
+        ``initial_pose (k, 15, 3, 3)``, zero LSTM state); the other rows run on."""
+        if self._ort is not None:
+            return self._ort.reset_rows(idx, measurements, initial_pose)
+        if self.ctx is None:
+            raise RuntimeError("FastFIPStream.reset_rows before reset")
+        idx = torch.as_tensor(idx, dtype=torch.long)
+        new, _ = context(self.w, self.model, measurements.float(), initial_pose.float())
+        b = self.ctx[1].shape[0]
+        with torch.inference_mode():  # the states are inference tensors (made by step)
+            for t, v in zip(self.ctx, new):  # every tensor is performer-major
+                t.view(b, -1, *t.shape[1:])[idx] = v.view(len(idx), -1, *v.shape[1:])
+            for t in self.state:
+                t.view(b, -1, *t.shape[1:])[idx] = 0.0
+
     @torch.inference_mode()
     def step(self, x: Tensor) -> dict[str, Tensor]:
         if self._ort is not None:
@@ -352,13 +368,16 @@ class FastFIPStream:
         return out
 
 
+# Runners of ``step_core`` on another engine register here, ``name -> (model, w, threads)
+# -> runner`` (``onnx_export`` adds "onnxruntime" when the package is imported), so this
+# module never imports the exporter that is built on it.
+BACKENDS: dict = {}
+
+
 def _ort_stream(model: FIP, w: SimpleNamespace, threads: int):
-    """Export the step in memory and open it on ONNX Runtime."""
-    import io
-    from .onnx_export import OnnxFIPStream, export
-    buf = io.BytesIO()
-    export(model, buf)
-    return OnnxFIPStream(model, buf.getvalue(), threads=threads, weights=w)
+    if "onnxruntime" not in BACKENDS:  # fip_bridge.model's __init__ imports onnx_export
+        raise ImportError("the ONNX Runtime backend is not registered (import fip_bridge.model)")
+    return BACKENDS["onnxruntime"](model, w, threads)
 
 
 def onnxruntime_available() -> bool:

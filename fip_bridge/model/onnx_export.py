@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .fast import FastFIPStream, context, prepare, step_core, zero_state
+from .fast import BACKENDS, FastFIPStream, context, prepare, step_core, zero_state
 from .fip import FIP
 
 INPUTS = ("x", "state_integral", "state_upper", "state_lower", "context")
@@ -132,6 +132,17 @@ class OnnxFIPStream:
         self.feeds.update({k: v.numpy() for k, v in zip(INPUTS[1:4], state)})
         return {"skeleton": enc["skeleton"], "initial_leaves": enc["initial_leaves"]}
 
+    def reset_rows(self, idx, measurements: Tensor, initial_pose: Tensor) -> None:
+        """Restart performers ``idx`` only (new context, zero states); the others run on."""
+        if self.feeds is None:
+            raise RuntimeError("OnnxFIPStream.reset_rows before reset")
+        sel = np.asarray(idx, dtype=np.int64)
+        ctx, _ = context(self.w, self.model, measurements.float(), initial_pose.float())
+        self.feeds["context"][sel] = pack_context(ctx).numpy()
+        for k in INPUTS[1:4]:
+            self.feeds[k] = self.feeds[k].copy()  # ONNX Runtime's outputs may be read-only
+            self.feeds[k][sel] = 0.0
+
     def step(self, x: Tensor) -> dict[str, Tensor]:
         if self.feeds is None:
             raise RuntimeError("OnnxFIPStream.step before reset")
@@ -142,6 +153,17 @@ class OnnxFIPStream:
         out = self.session.run(None, self.feeds)
         self.feeds["state_integral"], self.feeds["state_upper"], self.feeds["state_lower"] = out[4:]
         return {k: torch.from_numpy(v) for k, v in zip(OUTPUTS[:4], out[:4])}
+
+
+def _ort_stream(model: FIP, w, threads: int) -> OnnxFIPStream:
+    """``FastFIPStream``'s "onnxruntime" backend: export the step in memory, open it."""
+    import io
+    buf = io.BytesIO()
+    export(model, buf)
+    return OnnxFIPStream(model, buf.getvalue(), threads=threads, weights=w)
+
+
+BACKENDS["onnxruntime"] = _ort_stream
 
 
 def parity(model: FIP, path: str | Path, frames: int = 100, batch: int = 4, seed: int = 0) -> dict:

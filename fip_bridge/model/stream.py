@@ -19,18 +19,25 @@ import torch
 from torch import Tensor
 
 from .fip import FIP
+from .transpose import TransPose
 
 FORMAT = "fip_bridge.fip/1"
 DEFAULT_CHECKPOINT = Path(__file__).parent / "data" / "default.pt"
-# Architectures a checkpoint may name; peers register themselves here on import.
-ARCHITECTURES: dict[str, type] = {"fip": FIP}
+# Architectures a checkpoint may name (a new one is added here, below which it lives).
+ARCHITECTURES: dict[str, type] = {"fip": FIP, "transpose": TransPose}
 _PLAIN = (str, int, float, bool, type(None))
 
 
 class FIPStream:
     """``reset(measurements (B, 4), initial_pose (B, 15, 3, 3))`` then ``step(x (B, 5, 12))``
     per frame -> ``leaf_positions (B, 5, 3)``, ``joint_positions (B, 19, 3)``,
-    ``global_rotations (B, 15, 3, 3)``, ``local_rotations (B, 24, 3, 3)``."""
+    ``global_rotations (B, 15, 3, 3)``, ``local_rotations (B, 24, 3, 3)``.
+
+    Every streaming runner (this, ``FastFIPStream``, ``OnnxFIPStream``, the peer's) has the
+    same four members: ``delay``, ``reset``, ``step`` and ``reset_rows(idx, measurements
+    (k, 4), initial_pose (k, 15, 3, 3))``, which restarts performers ``idx`` alone (a
+    performer who joins, recalibrates or changes body) while the other rows run on. The
+    server uses nothing else."""
 
     delay = 0  # frames between an input and its output (a peer with future frames has > 0)
 
@@ -55,11 +62,21 @@ class FIPStream:
         out, self.state = self.model.frames(x[:, None], self.ctx, self.state)
         return {k: v[:, 0] for k, v in out.items()}
 
+    @torch.inference_mode()  # the states may be inference tensors (a step ran in that mode)
+    def reset_rows(self, idx, measurements: Tensor, initial_pose: Tensor) -> None:
+        if self.ctx is None:
+            raise RuntimeError("FIPStream.reset_rows before reset")
+        idx = torch.as_tensor(idx, dtype=torch.long)
+        b = self.ctx["code"].shape[0]
+        for k, v in self.model.encode(measurements, initial_pose).items():
+            self.ctx[k][idx] = v
+        # LSTM states: (h, c) pairs of (layers, B * rows, H), performer-major rows
+        for t in (t for pair in self.state or () for t in pair):
+            t.view(t.shape[0], b, -1, *t.shape[2:])[:, idx] = 0.0
+
 
 def architecture(name: str) -> type:
-    """The model class a checkpoint or a training run names; the peer registers on import."""
-    if name == "transpose" and name not in ARCHITECTURES:
-        from . import transpose  # noqa: F401  (registers the peer)
+    """The model class a checkpoint or a training run names."""
     if name not in ARCHITECTURES:
         raise ValueError(f"unknown architecture {name!r}")
     return ARCHITECTURES[name]

@@ -34,7 +34,6 @@ from torch import Tensor, nn
 from ..body.joints import LEAF_JOINTS, POSITION_JOINTS, REGRESSED_JOINTS
 from ..body.rotations import r6d_to_matrix
 from .fip import local_rotations
-from .stream import ARCHITECTURES
 
 N_IMU = 6 * 3 + 6 * 9
 
@@ -107,20 +106,28 @@ class TransPoseStream:
     12))``. Each step appends the frame to a window of at most ``past + 1 + future`` frames
     and re-runs the whole network over it; the output of step ``k`` is the pose of input
     frame ``k - future`` (of frame 0 for the first ``future`` steps), seen with up to
-    ``past`` frames before it and ``future`` after it."""
+    ``past`` frames before it and ``future`` after it. ``reset_rows`` restarts some rows:
+    each row counts its own frames and sees only those (rows of the same window length run
+    as one batch, so after a restart the peer costs one more network call for ~26 frames)."""
 
     def __init__(self, model: TransPose):
         self.model = model
         self.past, self.delay = model.config["past"], model.config["future"]
         self.window: Tensor | None = None   # (B, n, 5, 12), the latest n frames
-        self.count = 0                      # frames seen since reset
+        self.count: Tensor | None = None    # (B,) frames each row has seen since its reset
         self.batch: int | None = None
 
     @torch.no_grad()
     def reset(self, measurements: Tensor, initial_pose: Tensor) -> dict[str, Tensor]:
         """Forget every performer's frames; TransPose has no per-performer context."""
-        self.batch, self.window, self.count = int(measurements.shape[0]), None, 0
+        self.batch, self.window = int(measurements.shape[0]), None
+        self.count = torch.zeros(self.batch, dtype=torch.long)
         return {}
+
+    def reset_rows(self, idx, measurements: Tensor, initial_pose: Tensor) -> None:
+        if self.batch is None:
+            raise RuntimeError("TransPoseStream.reset_rows before reset")
+        self.count[torch.as_tensor(idx, dtype=torch.long)] = 0
 
     @torch.no_grad()
     def step(self, x: Tensor) -> dict[str, Tensor]:
@@ -132,11 +139,19 @@ class TransPoseStream:
         size = self.past + 1 + self.delay
         self.window = frame if self.window is None else torch.cat((self.window[:, 1 - size:], frame), 1)
         self.count += 1
-        # the reported frame: `delay` before the newest, or the first frame while too young
-        target = max(self.count - 1 - self.delay, 0)
-        first = self.count - self.window.shape[1]
-        out = self.model(self.window)
-        return {k: v[:, target - first] for k, v in out.items()}
-
-
-ARCHITECTURES["transpose"] = TransPose
+        # a row's window: its newest n frames; its reported frame: `delay` before the newest,
+        # or its first frame while too young
+        n = self.count.clamp(max=self.window.shape[1])
+        out: dict[str, Tensor] = {}
+        for length in n.unique().tolist():
+            rows = (n == length).nonzero()[:, 0]
+            whole = len(rows) == self.batch
+            res = self.model(self.window[:, -length:] if whole else self.window[rows, -length:])
+            target = max(self.count[rows[0]].item() - 1 - self.delay, 0)
+            at = target - (self.count[rows[0]].item() - length)
+            for k, v in res.items():
+                if whole:
+                    out[k] = v[:, at]
+                else:
+                    out.setdefault(k, v.new_empty((self.batch,) + v.shape[2:]))[rows] = v[:, at]
+        return out

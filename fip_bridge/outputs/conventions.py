@@ -18,6 +18,7 @@ checked against frames.py in the tests.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,11 +41,11 @@ class Target:
             raise ValueError(f"{self.name}: the basis must be orthonormal")
         object.__setattr__(self, "basis", b)
 
-    @property
+    @functools.cached_property  # read per frame: computed once
     def det(self) -> float:
         return float(np.linalg.det(self.basis))
 
-    @property
+    @functools.cached_property
     def diagonal(self) -> np.ndarray | None:
         """The basis's diagonal when it is diagonal (sign flips: the per-frame fast path)."""
         d = np.diag(self.basis)

@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import __version__
 from ..body.joints import HUMANOID_BONES, JOINT_NAMES, NUM_JOINTS, PARENTS, SENSOR_SITES
-from . import conventions
+from . import conventions, frame_codec
 from .pose import ALL_FLAGS, PerformerInfo, PerformerPose
 
 PROTOCOL_VERSION = 1
@@ -236,7 +236,10 @@ def frame_message(pose: PerformerPose, convention: str = "unity", positions: boo
 
 
 def encode_frame(pose: PerformerPose, convention: str = "unity", positions: bool = False) -> bytes:
-    return _pack(frame_message(pose, convention, positions))
+    """``frame_message`` packed; the server's batch path (``frame_codec``) gives the same
+    bytes, and this is it for one pose."""
+    _choice(convention, CONVENTIONS, "convention")
+    return frame_codec.encode_one(pose, convention, positions)
 
 
 def encode_status(performer: int, fps: float, latency_ms: float, degraded: bool,

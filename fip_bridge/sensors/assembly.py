@@ -40,21 +40,51 @@ class AssembledFrame:
     t_last: float          # arrival time of the newest sample (NaN: none yet), for latency
 
 
+@dataclass(frozen=True, slots=True)
+class SiteRows:
+    """Where a ``FrameAssembler`` keeps its sites' latest values; ``batch(n)`` gives ``n``
+    performers' rows in shared arrays (each ``FrameAssembler(rows=rows[i])``)."""
+
+    ori: np.ndarray        # (..., 6, 4) float32
+    acc: np.ndarray        # (..., 6, 3) float32
+    arrival: np.ndarray    # (..., 6) float64, NaN: never
+    interval: np.ndarray   # (..., 6) float64, EMA of seconds between samples, 0: unknown
+
+    @classmethod
+    def batch(cls, n: int) -> "SiteRows":
+        return cls(np.zeros((n, NUM_SENSORS, 4), np.float32), np.zeros((n, NUM_SENSORS, 3), np.float32),
+                   np.full((n, NUM_SENSORS), np.nan), np.zeros((n, NUM_SENSORS)))
+
+    @classmethod
+    def single(cls) -> "SiteRows":
+        return cls.batch(1)[0]
+
+    def __getitem__(self, i: int) -> "SiteRows":
+        return SiteRows(self.ori[i], self.acc[i], self.arrival[i], self.interval[i])
+
+    def rate_hz(self) -> np.ndarray:
+        """Each site's sample rate (0: not yet known)."""
+        out = np.zeros(self.interval.shape)
+        np.divide(1.0, self.interval, out=out, where=self.interval > 0)
+        return out
+
+
 class FrameAssembler:
     """One performer's six sites. ``push(site, sample, now)`` per sample, ``frame(now)`` per
     model tick. ``rate_alpha`` is the EMA weight of the newest inter-arrival interval."""
 
-    def __init__(self, stale_after: float = 0.1, rate_alpha: float = 0.1):
+    def __init__(self, stale_after: float = 0.1, rate_alpha: float = 0.1,
+                 rows: "SiteRows | None" = None):
         if not stale_after > 0:
             raise ValueError(f"stale_after must be > 0 s, got {stale_after}")
         if not 0 < rate_alpha <= 1:
             raise ValueError(f"rate_alpha must be in (0, 1], got {rate_alpha}")
         self.stale_after = float(stale_after)
         self.rate_alpha = float(rate_alpha)
-        self._ori = np.zeros((NUM_SENSORS, 4), np.float32)
-        self._acc = np.zeros((NUM_SENSORS, 3), np.float32)
-        self._arrival = np.full(NUM_SENSORS, np.nan)
-        self._interval = np.zeros(NUM_SENSORS)  # EMA of seconds between samples, 0: unknown
+        # ``rows``: views into a caller's arrays (the server's batch of performers), so the
+        # whole batch is read in one copy per frame instead of one ``frame()`` per performer
+        r = rows or SiteRows.single()
+        self._ori, self._acc, self._arrival, self._interval = r.ori, r.acc, r.arrival, r.interval
         self.accepted = 0
         self.dropped = 0  # malformed samples (bad site, non-finite, non-unit quaternion)
         self.reset()
@@ -106,8 +136,7 @@ class FrameAssembler:
         state = self.states(now)
         seen = ~np.isnan(self._arrival)
         rate = np.zeros(NUM_SENSORS)
-        known = self._interval > 0
-        rate[known] = 1.0 / self._interval[known]
+        np.divide(1.0, self._interval, out=rate, where=self._interval > 0)
         return AssembledFrame(
             ori=self._ori.copy(), acc=self._acc.copy(), arrival=self._arrival.copy(),
             rate_hz=rate, state=state,

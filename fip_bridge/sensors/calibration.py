@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+from enum import StrEnum
 
 import numpy as np
 import torch
@@ -187,6 +188,21 @@ def apply_many(calibrations: list[Calibration], ori, acc) -> tuple[Tensor, Tenso
     return w[:, None] @ rot @ s, a @ w.transpose(-1, -2) - o
 
 
+class CalibrationState(StrEnum):
+    """A calibrator's state (the values are the protocol's ``calibration`` states)."""
+
+    NONE = "none"
+    COUNTDOWN = "countdown"
+    HOLDING = "holding"
+    DONE = "done"
+    FAILED = "failed"
+
+    @property
+    def active(self) -> bool:
+        """Counting down or holding: frames are flagged ``CALIBRATING``."""
+        return self in (CalibrationState.COUNTDOWN, CalibrationState.HOLDING)
+
+
 class Calibrator:
     """The hold, as a state machine driven by frames and the caller's clock:
     ``none -> countdown -> holding -> done | failed``. ``start`` (re)starts it; ``push`` every
@@ -201,7 +217,7 @@ class Calibrator:
                               else torch.as_tensor(heading_mount, dtype=_DT))
         self.max_rotation_deg = float(max_rotation_deg)
         self.min_frames = int(min_frames)
-        self.state = "none"
+        self.state = CalibrationState.NONE
         self.reason = ""
         self.result: Calibration | None = None
         self._now = 0.0
@@ -212,7 +228,7 @@ class Calibrator:
             raise ValueError(f"pose must be one of {POSES}, got {pose!r}")
         if not (countdown_s >= 0 and hold_s > 0):
             raise ValueError("countdown_s must be >= 0 and hold_s > 0")
-        self.pose, self.state, self.reason, self.result = pose, "countdown", "", None
+        self.pose, self.state, self.reason, self.result = pose, CalibrationState.COUNTDOWN, "", None
         self._hold_start = now + countdown_s
         self._hold_end = self._hold_start + hold_s
         self._now = now
@@ -223,14 +239,14 @@ class Calibrator:
         self._max_turn = 0.0
 
     def cancel(self) -> None:
-        self.state, self.reason = "none", ""
+        self.state, self.reason = CalibrationState.NONE, ""
 
     @property
     def remaining_s(self) -> float:
         """Seconds left in the current phase (countdown or hold), at the last time seen."""
-        if self.state == "countdown":
+        if self.state == CalibrationState.COUNTDOWN:
             return max(0.0, self._hold_start - self._now)
-        if self.state == "holding":
+        if self.state == CalibrationState.HOLDING:
             return max(0.0, self._hold_end - self._now)
         return 0.0
 
@@ -243,9 +259,9 @@ class Calibrator:
         """One frame of raw (uncalibrated) ``ori`` (6, 4 | 3, 3), ``acc`` (6, 3); returns the
         state. Degraded frames (a site held) are not averaged in."""
         self._now = now
-        if self.state == "countdown" and now >= self._hold_start:
-            self.state = "holding"
-        if self.state != "holding":
+        if self.state == CalibrationState.COUNTDOWN and now >= self._hold_start:
+            self.state = CalibrationState.HOLDING
+        if self.state != CalibrationState.HOLDING:
             return self.state
         if now >= self._hold_end:
             return self._finish()
@@ -260,7 +276,7 @@ class Calibrator:
         turn = float(R.rotation_angle(self._first, rot).max())
         self._max_turn = max(self._max_turn, turn)
         if self._max_turn > math.radians(self.max_rotation_deg):
-            self.state = "failed"
+            self.state = CalibrationState.FAILED
             self.reason = (f"moved during the hold: a sensor turned {self.max_turn_deg:.1f} deg "
                            f"(limit {self.max_rotation_deg:g} deg)")
             return self.state
@@ -271,7 +287,7 @@ class Calibrator:
 
     def _finish(self) -> str:
         if self._n < self.min_frames:
-            self.state = "failed"
+            self.state = CalibrationState.FAILED
             self.reason = f"only {self._n} complete frames during the hold (need {self.min_frames})"
             return self.state
         mean_rot = R.orthonormalize(self._sum_rot / self._n)  # chordal mean of each sensor
@@ -284,5 +300,5 @@ class Calibrator:
         s = (w @ mean_rot).transpose(-1, -2) @ g
         offset = (self._sum_acc / self._n) @ w.T
         self.result = Calibration(w, s, offset, self.pose)
-        self.state = "done"
+        self.state = CalibrationState.DONE
         return self.state

@@ -1,10 +1,14 @@
-"""The asyncio server: sensor inputs -> the engine (one model step per frame, in a worker
-thread) -> WebSocket clients (``protocol/SPEC.md``), VMC and VRChat, and a recording.
+"""The asyncio server: sensor inputs -> the engine (one model step per frame) -> WebSocket
+clients (``protocol/SPEC.md``), VMC and VRChat, and a recording.
 
-Threads: everything runs on the event loop except ``Engine.step``, which runs in a single
-worker thread. While a step is in flight, samples and commands are buffered and handed to
-the engine, in arrival order, just before the next step, so the engine never sees two
-threads and a recording replays exactly (``recording.run_offline``).
+One thread: the frame is stepped inline, in the callback of the sample that completes it
+(or by the driver task at the frame's deadline), then encoded once per (performer,
+convention) and queued to every client, before the loop reads anything else. A hop to a
+worker thread measured slower on two cores (issue 13: the wake-up and the GIL hand-back
+cost more than the step blocks the loop), and inline the engine never sees two threads,
+so a recording replays exactly (``recording.run_offline``). ``engine.profile`` times each
+stage; with ``FIP_BRIDGE_PROFILE=FILE`` the server writes it there every second
+(``bench server`` reads it).
 
 Each WebSocket client has a bounded queue (``ServerConfig.queue``); when it is full the
 oldest ``frame`` is dropped (never hello, ack, error, calibration), so a slow client loses
@@ -18,9 +22,9 @@ from __future__ import annotations
 import asyncio
 import hmac
 import logging
+import os
 import time
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
@@ -28,10 +32,12 @@ from websockets.asyncio.server import serve
 from websockets.exceptions import ConnectionClosed
 
 from ..outputs import protocol as proto
+from ..outputs.frame_codec import FrameEncoder, finish
 from ..sensors.calibration import Calibration
 from .clients import Client, RateLog, viewer_response
 from .config import ServerConfig
 from .engine import Engine, EngineError
+from .events import Calibrated, CalibrationProgress, PerformersChanged
 from .wiring import InputsOutputs, input_spec  # noqa: F401  (input_spec: importable here)
 
 log = logging.getLogger("fip_bridge.server")
@@ -63,12 +69,11 @@ class Server(InputsOutputs):
                       "input_commands": 0, "bad_commands": 0}
         self.step_times: deque[float] = deque(maxlen=120)   # seconds per step, the last 2 s (status)
         self.latencies: deque[int] = deque(maxlen=120)
-        self._pending: list = []      # ("s", samples, t) | ("c", cmd, client) while a step runs
-        self._busy = False
+        self._encoder = FrameEncoder()
+        self._profile_path = os.environ.get("FIP_BRIDGE_PROFILE") or None
         self._stop = asyncio.Event()
         self._kick = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fip-infer")
         self._ws = None
         self._ratelog = RateLog()
         self._bad_seen: dict[str, int] = {}
@@ -140,7 +145,6 @@ class Server(InputsOutputs):
             await self._ws.wait_closed()
         for _, out in self.outputs:
             out.close()
-        self._pool.shutdown(wait=True)
         if self.recorder is not None:
             self.recorder.close()
 
@@ -157,12 +161,9 @@ class Server(InputsOutputs):
         t = self.clock()
         if self.recorder is not None:
             self.recorder.samples(t, samples)
-        if self._busy:
-            self._pending.append(("s", samples, t))
-            return
         self.engine.ingest(samples, t)
-        if self.engine.due(t):
-            self._kick.set()
+        if self.engine.due(t) and not self._stop.is_set():
+            self._step(self.clock(), t)  # inline: this sample completed the frame
 
     # -- the frame loop --------------------------------------------------------------------
 
@@ -170,7 +171,8 @@ class Server(InputsOutputs):
         while not self._stop.is_set():
             now = self.clock()
             if self.engine.due(now):
-                await self._step(now)
+                self._step(now)   # the deadline, with whatever is there
+                await asyncio.sleep(0)
                 continue
             self._kick.clear()
             try:
@@ -178,58 +180,63 @@ class Server(InputsOutputs):
             except asyncio.TimeoutError:
                 pass
 
-    def _flush(self) -> None:
-        pending, self._pending = self._pending, []
-        for kind, item, extra in pending:
-            if kind == "s":
-                self.engine.ingest(item, extra)
-            else:
-                self._apply(item, extra)
-
-    async def _step(self, now: float) -> None:
-        self._flush()
+    def _step(self, now: float, arrived: float | None = None) -> None:
+        """One frame: step, encode, queue, outputs. ``arrived``: when the sample that made it
+        due was taken in (the profile's hand-off stage)."""
         if self.recorder is not None:
             self.recorder.tick(now)
-        self._busy = True
-        try:
-            poses = await asyncio.get_running_loop().run_in_executor(self._pool, self.engine.step, now)
-        finally:
-            self._busy = False
+        poses = self.engine.step(now, 0.0 if arrived is None else now - arrived)
+        self._events()
+        sent = self._send_frames(poses, now)
+        self.engine.profile.mark("encode")
         done = self.clock()
         self.stats["steps"] += 1
         self.step_times.append(done - now)
         self.stats["step_ms_max"] = max(self.stats["step_ms_max"], (done - now) * 1e3)
-        self._events()
-        cache: dict = {}
         for pose in poses:
-            pose.latency_us += int((done - now) * 1e6)
+            pose.latency_us += int((sent - now) * 1e6)
             self.latencies.append(pose.latency_us)
             if self.recorder is not None:
                 self.recorder.pose(now, pose)
-            for c in self.clients:
-                if c.wants(pose.performer):
-                    key = (pose.performer, c.convention, c.positions)
-                    if key not in cache:
-                        cache[key] = proto.encode_frame(pose, c.convention, c.positions)
-                    c.put(cache[key], frame=True)
             self.stats["frames"] += 1
             for d, out in self.outputs:
                 if int(d.get("performer", 0)) == pose.performer:
                     self._submit(d, out, pose, done)
-        self._flush()
+        self._kick.set()  # the driver re-reads the next deadline
+
+    def _send_frames(self, poses, now: float) -> float:
+        """Every pose's ``frame`` message, encoded once per (convention, positions) that some
+        client wants, stamped with its latency when complete, into the clients' queues.
+        -> when the first batch was encoded (the poses' own ``latency_us``)."""
+        groups: dict[tuple[str, bool], list[Client]] = {}
+        for c in self.clients:
+            groups.setdefault((c.convention, c.positions), []).append(c)
+        first = None
+        for (convention, positions), clients in groups.items():
+            parts = self._encoder.encode(poses, convention, positions)
+            t = self.clock()
+            first = t if first is None else first
+            lat = int((t - now) * 1e6)
+            for pose, (head, tail) in zip(poses, parts):
+                msg = finish(head, pose.latency_us + lat, tail)
+                for c in clients:
+                    if c.wants(pose.performer):
+                        c.put(msg, frame=True)
+        return self.clock() if first is None else first
 
     def _events(self) -> None:
         events, self.engine.events = self.engine.events, []
         for ev in events:
-            if ev[0] == "calibration":
-                _, pid, state, remaining, message = ev
-                self._broadcast(proto.encode_calibration(pid, state, remaining, message))
-                self._say_calibration(pid, state, remaining, message)  # the terminal too
-            elif ev[0] == "calibrated":
-                self._save_calibration(ev[1], ev[2])
-                self._broadcast_performers()
-            elif ev[0] == "performers":
-                self._broadcast_performers()
+            match ev:
+                case CalibrationProgress(performer=pid, state=state, remaining_s=remaining,
+                                         message=message):
+                    self._broadcast(proto.encode_calibration(pid, str(state), remaining, message))
+                    self._say_calibration(pid, str(state), remaining, message)  # the terminal too
+                case Calibrated(performer=pid, calibration=cal):
+                    self._save_calibration(pid, cal)
+                    self._broadcast_performers()
+                case PerformersChanged():
+                    self._broadcast_performers()
 
     def _broadcast(self, msg: bytes) -> None:
         for c in self.clients:
@@ -248,6 +255,8 @@ class Server(InputsOutputs):
             fps = (self.stats["steps"] - last_steps) / max(now - last_t, 1e-3)
             last_steps, last_t = self.stats["steps"], now
             self._report_bad_input()
+            if self._profile_path is not None:
+                self.engine.profile.save(self._profile_path)
             wanted = [c for c in self.clients if c.status]
             if not wanted:
                 continue
@@ -309,8 +318,6 @@ class Server(InputsOutputs):
             client.put(proto.encode_ack(cmd.id, "subscribe"))
         elif isinstance(cmd, proto.Ping):
             client.put(proto.encode_pong(cmd.t_us, int(self.clock() * 1e6)))
-        elif self._busy:
-            self._pending.append(("c", cmd, client))
         else:
             self._apply(cmd, client)
 
@@ -333,10 +340,7 @@ class Server(InputsOutputs):
 
     def command(self, cmd) -> None:
         """Apply a protocol command from inside the process (CLI, demo, OSC)."""
-        if self._busy:
-            self._pending.append(("c", cmd, None))
-        else:
-            self._apply(cmd, None)
+        self._apply(cmd, None)
 
 
 async def run_server(cfg: ServerConfig, stream, seconds: float | None = None,

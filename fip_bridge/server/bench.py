@@ -7,7 +7,10 @@ frame) at 60 Hz and reads the frames back over the WebSocket. Per frame:
 - end-to-end latency: the last UDP packet of a frame sent -> its WebSocket frame received
   by the client (an upper bound of "arrived -> written": it adds the loopback hops and this
   client's decode); both processes read the same CLOCK_MONOTONIC;
-- server latency: the frame's ``latency_us`` (last sample arrived -> message encoded).
+- server latency: the frame's ``latency_us`` (last sample arrived -> message encoded);
+- per stage (``server.profile.STAGES``: hand-off, assemble, calibration, normalisation,
+  model, translation, FK, poses, encode): the server's own timings of the same frames
+  (``FIP_BRIDGE_PROFILE``), median and p99, so a change is measured where it lands.
 
 Then the most performers sustained: N = 1, 16, 32, 48, 64, ... until the frames per second
 per performer fall below 95 % of 60 (57). Prints the machine, the load and the model used.
@@ -18,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
 import socket
 import subprocess
 import sys
@@ -35,7 +39,7 @@ def add_arguments(p) -> None:
                    help="PATH or 'default' (random weights of the same architecture if the "
                    "default model is not installed: the speed is the same)")
     p.add_argument("--seconds", type=float, default=4.0, help="per measurement")
-    p.add_argument("--performers", type=int, nargs="+", default=[1, 16],
+    p.add_argument("--performers", type=int, nargs="+", default=[1, 32, 64],
                    help="performer counts for the latency table")
     p.add_argument("--max-performers", type=int, default=128, help="capacity search limit")
     p.add_argument("--threads", type=int, default=1, help="the server's torch threads")
@@ -80,9 +84,11 @@ async def _measure(n: int, ckpt: str, seconds: float, threads: int, tmp: Path,
     ws_port, udp_port = _free_port(), _free_port(socket.SOCK_DGRAM)
     cfg = tmp / f"bench{n}.toml"
     _config(n, ws_port, udp_port, cfg)
+    profile = tmp / f"profile{n}.npz"
+    env = dict(os.environ, FIP_BRIDGE_PROFILE=str(profile))
     proc = subprocess.Popen([sys.executable, "-m", "fip_bridge.cli", "serve", "--config", str(cfg),
                              "--checkpoint", ckpt, "--threads", str(threads), "--runner", runner],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     try:
         ws = None
         end = time.monotonic() + 90
@@ -118,6 +124,10 @@ async def _measure(n: int, ckpt: str, seconds: float, threads: int, tmp: Path,
         out, _ = await sender.communicate()
         t0, sends = json.loads(out)
         await asyncio.sleep(0.3)
+        t_end = sends[-1] if sends else t0
+        wait = time.monotonic() + 3.0   # the server writes its profile once a second
+        while time.monotonic() < wait and not _profile_covers(profile, t_end):
+            await asyncio.sleep(0.1)
         stop.set()
         await ws.close()
         task.cancel()
@@ -143,7 +153,27 @@ async def _measure(n: int, ckpt: str, seconds: float, threads: int, tmp: Path,
     ms = lambda a, q: round(float(np.percentile(a, q)) * 1e3, 3) if len(a) else None
     return {"performers": n, "fps_per_performer": round(fps, 2), "frames": len(window),
             "e2e_ms_median": ms(e2e, 50), "e2e_ms_p99": ms(e2e, 99),
-            "server_ms_median": ms(server, 50), "server_ms_p99": ms(server, 99)}
+            "server_ms_median": ms(server, 50), "server_ms_p99": ms(server, 99),
+            "stages": _stages(profile, t_start, t_end)}
+
+
+def _profile_covers(path: Path, t_end: float) -> bool:
+    try:
+        with np.load(path) as z:
+            return len(z["t"]) > 0 and float(z["t"][-1]) >= t_end - 0.05
+    except (OSError, ValueError, KeyError):
+        return False
+
+
+def _stages(path: Path, t_start: float, t_end: float) -> dict | None:
+    """The server's per-stage times (ms) of the frames stepped in the window."""
+    from .profile import StageTimes
+    try:
+        with np.load(path) as z:
+            t, rows = z["t"], z["ms"]
+    except (OSError, ValueError, KeyError):
+        return None
+    return StageTimes.summary(rows[(t >= t_start) & (t <= t_end)])
 
 
 def send(port: int, n: int, seconds: float) -> tuple[float, list[float]]:
@@ -183,6 +213,7 @@ def run(args) -> int:
         for row in table:
             if not args.json:
                 print(_row(row), flush=True)
+                print(_stage_row(row), flush=True)
         sustained, tried = 0, []
         n = 16
         while n <= args.max_performers:
@@ -199,7 +230,9 @@ def run(args) -> int:
     out = {"machine": machine, "model": model, "threads": args.threads, "runner": args.runner,
            "latency": table,
            "capacity": tried, "max_performers_at_60hz": sustained,
-           "targets": {"p99_ms_1_performer": 3.0, "performers_at_60hz": 32}}
+           "targets": {"server_ms_median_1_performer": 1.0, "server_ms_p99_1_performer": 2.0,
+                       "e2e_minus_server_ms_1_performer": 0.3, "server_ms_p99_32_performers": 6.0,
+                       "performers_at_60hz": 64}}
     if args.json:
         print(json.dumps(out, indent=2))
     else:
@@ -208,6 +241,12 @@ def run(args) -> int:
               f"model: {model}; runner {args.runner}; torch threads {args.threads}")
         print(f"most performers sustained at 60 Hz: {sustained} (searched in steps of 16)")
     return 0
+
+
+def _stage_row(r: dict) -> str:
+    st = r.get("stages") or {}
+    parts = [f"{k} {v['median_ms']:.3f}/{v['p99_ms']:.3f}" for k, v in st.items() if isinstance(v, dict)]
+    return "      per stage, median/p99 ms: " + (", ".join(parts) if parts else "not reported")
 
 
 def _row(r: dict) -> str:

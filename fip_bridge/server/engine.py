@@ -1,22 +1,26 @@
 """The server's core, sans-I/O: samples and commands in, one pose per performer per frame out.
 
-Per model frame (``step(now)``), for every performer: the latest sample of each site
-(``FrameAssembler``) -> the calibrator (while one runs) -> ``Calibration.apply`` -> FIP's
-normalisation; then ONE batched model step for all performers (``FIPStream``, or the same
-maths refactored, ``FastFIPStream``; a performer that starts, calibrates or changes body
-restarts only its own row) -> local rotations of
-the 24 joints in the root frame, joint 0 set to the calibrated pelvis sensor -> FK (and
-gait translation) -> ``PerformerPose``. A non-finite model output never leaves: the last
-good pose is held and counted.
+``step(now)`` runs the stages of ``profile.STAGES`` over the whole batch of performers, each
+one numpy operation for all of them (no per-joint or per-site Python):
 
-No sockets, threads or clocks: every call takes ``now`` (seconds, the server's monotonic
-clock). The same calls with the same arguments give the same poses bit for bit, which is
-what lets a recording be re-run offline (``recording.run_offline``). The app must not call
-``ingest``/``command`` while a ``step`` runs in its worker thread (it buffers them).
+- assemble: every performer's latest samples (``FrameAssembler`` rows in one shared array),
+  site states, degraded and complete flags;
+- calibration: the calibrators while one runs, then ``Calibration.apply`` (``W R S``,
+  ``W a - o``) stacked for everyone;
+- normalisation: FIP's root-relative inputs;
+- model: ``reset_rows`` for performers that start, calibrate or change body (the only
+  thing the engine asks of a runner besides ``reset``/``step``), then ONE batched step;
+- translation (optional), then FK: world rotations ``R_root G``, joint positions by one
+  matmul down the chains, quaternions, one finite/unit check for the batch (a bad output
+  never leaves: the last good pose is held and counted);
+- poses: one ``PerformerPose`` per active performer, views into the batch's arrays.
 
-``due(now)`` / ``wakeup()`` pace the steps: a frame is stepped as soon as every streaming
-site of every active performer has a new sample (so latency is not a tick's phase), held
-to the model rate, or at the deadline with whatever is there.
+No sockets or threads; every call takes ``now`` (seconds, the server's monotonic clock), and
+the same calls with the same arguments give the same poses bit for bit, which is what lets
+a recording be re-run offline (``recording.run_offline``). Stage wall times go to
+``self.profile`` only. ``due(now)`` / ``wakeup()`` pace the steps: a frame is stepped as
+soon as every streaming site of every active performer has a new sample (so latency is not
+a tick's phase), held to the model rate, or at the deadline with whatever is there.
 """
 
 from __future__ import annotations
@@ -28,19 +32,36 @@ import numpy as np
 import torch
 
 from ..body import rotations as R
+from ..body.joints import IGNORED_JOINTS, NUM_JOINTS, PARENTS, REGRESSED_JOINTS
 from ..body.joints import SENSOR_SITES as _SITES
-from ..body.kinematics import forward_kinematics, rest_offsets
+from ..body.kinematics import joint_positions_np, rest_offsets
 from ..body.shapes import default_table
-from ..imu.normalization import normalize
+from ..imu.normalization import normalize_np
+from ..motion.translation import GaitTranslator
 from ..outputs import pose as P
 from ..outputs.pose import PerformerInfo, PerformerPose
 from ..outputs.protocol import Calibrate, SetMeasurements, SiteStatus, YawReset
-from ..sensors.assembly import FrameAssembler
-from ..sensors.calibration import Calibration, Calibrator, calibration_pose
+from ..sensors.assembly import FrameAssembler, SiteRows
+from ..sensors.calibration import Calibration, CalibrationState, Calibrator, calibration_pose
 from .config import PerformerConfig, check_measurements
+from .events import Calibrated, CalibrationProgress, EngineEvent, PerformersChanged
+from .profile import StageTimes
 
-ACTIVE_CAL = ("countdown", "holding")
 ALL_SITES = (1 << 6) - 1
+_BITS = 1 << np.arange(6)
+
+
+def _world_source() -> np.ndarray:
+    """Per joint, its rotation's index into ``[identity, the model's 15 globals]``: joints the
+    model does not estimate (local identity) turn with their parent."""
+    reg = {j: i + 1 for i, j in enumerate(REGRESSED_JOINTS)}
+    src = [0] * NUM_JOINTS
+    for j in range(1, NUM_JOINTS):
+        src[j] = src[PARENTS[j]] if j in IGNORED_JOINTS else reg[j]
+    return np.array(src)
+
+
+_SRC = _world_source()
 
 
 class EngineError(Exception):
@@ -54,39 +75,40 @@ class EngineError(Exception):
 class Performer:
     """One performer's run-time state (the engine's row ``index`` of the batch)."""
 
-    def __init__(self, cfg: PerformerConfig, index: int, stale_after: float,
-                 calibration: Calibration | None, translation: bool, fps: float):
+    def __init__(self, cfg: PerformerConfig, index: int, rows: SiteRows, offsets: np.ndarray,
+                 stale_after: float, calibration: Calibration | None, translation: bool, fps: float):
         self.cfg, self.index = cfg, index
-        self.assembler = FrameAssembler(stale_after=stale_after)
+        self.assembler = FrameAssembler(stale_after=stale_after, rows=rows)
         self.calibrator = Calibrator()
         self.calibration = calibration
         self.seq = 0
         self.active = False          # all six sites seen: its row of the model runs for real
         self.needs_reset = True      # (re)start its model row: new body, calibration or session
         self.last_good = None        # (local_q, global_q, positions) held on a bad output
-        self.last_state = "none"
-        self.set_measurements(cfg.measurements)
-        self.translation = translation
-        self.fps = fps
+        self.last_state = CalibrationState.NONE
+        self.translation, self.fps = translation, fps
         self.translator = None
-        self._new_translator()
+        self.offsets = offsets       # (24, 3) bone offsets: a row of the engine's batch array
+        self.set_measurements(cfg.measurements)
 
     def set_measurements(self, m: dict) -> None:
         self.cfg.measurements = dict(m)
         self.meas = torch.tensor([m["sex"], m["height"], m["arm"], m["leg"]], dtype=torch.float32)
         table = default_table()
         self.rest = table.rest_joints[int(table.nearest(self.meas))].clone()  # (24, 3)
+        self.offsets[:] = rest_offsets(self.rest).numpy()
         self.needs_reset = True
-
-    def _new_translator(self) -> None:
         if self.translation:
-            from .translation import GaitTranslator
             self.translator = GaitTranslator(rest=self.rest.numpy(), fps=self.fps)
+
+    def initial_pose(self) -> torch.Tensor:
+        pose = self.calibration.pose if self.calibration is not None else "tpose"
+        return calibration_pose(pose).to(torch.float32)
 
     def info(self) -> PerformerInfo:
         m = self.cfg.measurements
         return PerformerInfo(self.cfg.id, self.cfg.name, (int(m["sex"]), m["height"], m["arm"], m["leg"]),
-                             self.calibration is not None, rest_offsets(self.rest).numpy())
+                             self.calibration is not None, self.offsets.copy())
 
 
 class Engine:
@@ -98,22 +120,27 @@ class Engine:
         self.fps = float(fps)
         self.period = 1.0 / self.fps
         self.translation = bool(translation)
+        n = len(performers)
+        self.rows = SiteRows.batch(n)
+        self.offsets = np.zeros((n, NUM_JOINTS, 3), np.float32)
         # own copies: live changes (set_measurements) never reach the caller's config
-        self.performers = [Performer(replace(c, measurements=dict(c.measurements)), i,
-                                     stale_after, cals.get(c.id), translation, fps)
+        self.performers = [Performer(replace(c, measurements=dict(c.measurements)), i, self.rows[i],
+                                     self.offsets[i], stale_after, cals.get(c.id), translation, fps)
                            for i, c in enumerate(performers)]
         self.by_id = {p.cfg.id: p for p in self.performers}
         self._route: dict[tuple[str, str], tuple[Performer, int] | None] = {}
-        n = len(self.performers)
         self._fresh = np.zeros(n, np.int64)        # bitmask of sites updated since the last step
         self._arrival = np.full((n, 6), -np.inf)   # for the pacer: which sites still stream
         self._seen = np.zeros(n, np.int64)         # bitmask of sites ever heard from
+        self._active = np.zeros(n, bool)
         self._fast_grid = False
         self._stale_after = stale_after
+        self._started = False                      # the stream has had its first reset
+        self._cal_key = None
         self.next_t: float | None = None
-        self.events: list[tuple] = []              # ("calibration", pid, state, remaining, msg),
-                                                   # ("calibrated", pid, Calibration), ("performers",)
+        self.events: list[EngineEvent] = []
         self.stats = {"samples": 0, "unrouted": 0, "dropped": 0, "steps": 0, "nonfinite": 0}
+        self.profile = StageTimes()
 
     # -- input side (event loop) -------------------------------------------------------
 
@@ -178,7 +205,7 @@ class Engine:
                 raise EngineError("invalid_value", f"performer {p.cfg.id}: not every site streams yet")
             base = p.calibration or Calibration()
             p.calibration = base.yaw_reset(fr.ori)
-            self.events.append(("calibrated", p.cfg.id, p.calibration))
+            self.events.append(Calibrated(p.cfg.id, p.calibration))
         elif isinstance(cmd, SetMeasurements):
             sex, h, a, l = cmd.measurements
             try:
@@ -186,33 +213,23 @@ class Engine:
             except ValueError as e:
                 raise EngineError("invalid_value", str(e)) from None
             p.set_measurements(m)
-            p._new_translator()
-            self.events.append(("performers",))
+            self.events.append(PerformersChanged())
         else:
             raise EngineError("unknown_type", f"not an engine command: {type(cmd).__name__}")
 
     def _cal_event(self, p: Performer, message: str = "") -> None:
         c = p.calibrator
         p.last_state = c.state
-        self.events.append(("calibration", p.cfg.id, c.state, c.remaining_s, message or c.reason))
+        self.events.append(CalibrationProgress(p.cfg.id, c.state, c.remaining_s, message or c.reason))
 
     # -- pacing -------------------------------------------------------------------------
-
-    def _fast(self) -> bool:
-        return self._fast_grid
-
-    def _update_fast(self, frames) -> None:
-        """Sensors well above the model rate: keep a fixed grid (latency <= one sample);
-        otherwise lock the steps onto the sensors' phase."""
-        rates = [fr.rate_hz for p, fr in zip(self.performers, frames) if p.active]
-        self._fast_grid = bool(rates) and float(np.median(np.stack(rates), axis=1).min()) > 1.25 * self.fps
 
     def _all_fresh(self, now: float) -> bool:
         active = self._seen == ALL_SITES
         if not active.any():
             return False
         live = (now - self._arrival) <= self._stale_after
-        need = (live * (1 << np.arange(6))).sum(-1)
+        need = (live * _BITS).sum(-1)
         return bool(((self._fresh & need) == need)[active].all() and (need[active] > 0).all())
 
     def due(self, now: float) -> bool:
@@ -221,7 +238,7 @@ class Engine:
         if now >= self.next_t + self.period / 4:
             return True
         if self._all_fresh(now):
-            return now >= self.next_t - (0.0 if self._fast() else self.period / 4)
+            return now >= self.next_t - (0.0 if self._fast_grid else self.period / 4)
         return False
 
     def wakeup(self, now: float) -> float:
@@ -229,12 +246,12 @@ class Engine:
         if self.next_t is None:
             return now + self.period
         if self._all_fresh(now):
-            return self.next_t - (0.0 if self._fast() else self.period / 4)
+            return self.next_t - (0.0 if self._fast_grid else self.period / 4)
         return self.next_t + self.period / 4
 
     def _advance(self, now: float) -> None:
         late = self.next_t is not None and now >= self.next_t + self.period / 4
-        if self.next_t is None or (not late and not self._fast()):
+        if self.next_t is None or (not late and not self._fast_grid):
             self.next_t = now + self.period            # lock onto the sensors' phase
         else:
             self.next_t += self.period                 # keep the grid
@@ -242,131 +259,160 @@ class Engine:
                 self.next_t = now + self.period
         self._fresh[:] = 0
 
-    # -- the frame (worker thread) ------------------------------------------------------
+    # -- the frame ----------------------------------------------------------------------
 
-    @torch.no_grad()
-    def step(self, now: float) -> list[PerformerPose]:
+    @torch.inference_mode()
+    def step(self, now: float, handoff_s: float = 0.0) -> list[PerformerPose]:
+        """One frame for every performer; ``handoff_s`` (for the profile only): how long the
+        frame waited between its last sample and this call."""
+        prof = self.profile
+        prof.begin(now, handoff_s)
         self._advance(now)
         self.stats["steps"] += 1
-        frames = [p.assembler.frame(now) for p in self.performers]
-        self._update_fast(frames)
-        for p, fr in zip(self.performers, frames):
-            if fr.complete and not p.active:
-                p.active, p.needs_reset = True, True
+        ori_q, acc, state = self._assemble(now)
+        prof.mark("assemble")
+        self._run_calibrators(now)
+        ori, acc = self._calibrated(ori_q, acc)
+        prof.mark("calibration")
+        x, root_ori = normalize_np(ori, acc)
+        bad = ~np.isfinite(x).all(axis=(1, 2))
+        if bad.any():  # cannot happen from checked samples; never let NaN into the LSTM state
+            x[bad], root_ori[bad] = 0.0, np.eye(3, dtype=np.float32)
+        prof.mark("normalisation")
+        self._restart_rows()
+        out = self.stream.step(torch.from_numpy(x))
+        glob = out["global_rotations"].numpy()
+        local = out["local_rotations"].numpy()
+        prof.mark("model")
+        root = self._translate(out, acc, root_ori)
+        prof.mark("translation")
+        lq, gq, pos, good = self._kinematics(root_ori, glob, local, root)
+        prof.mark("fk")
+        poses = self._poses(now, lq, gq, pos, good, state)
+        prof.mark("poses")
+        return poses
+
+    def _assemble(self, now: float):
+        """Every performer's latest samples and site states, read from the shared rows."""
+        rows = self.rows
+        ori_q, acc = rows.ori.copy(), rows.acc.copy()
+        arrival = rows.arrival
+        missing = np.isnan(arrival)
+        degraded = (missing | ((now - arrival) > self._stale_after)).any(-1)
+        seen = np.where(missing, -np.inf, arrival)
+        t_last = seen.max(-1)
+        newly = ~missing.any(-1) & ~self._active
+        for i in np.flatnonzero(newly):  # all six sites heard: its row starts for real
+            p = self.performers[i]
+            p.active, p.needs_reset = True, True
+        self._active |= newly
+        if self._active.any():
+            rate = np.sort(rows.rate_hz()[self._active], axis=1)[:, 2:4].mean(1).min()  # median of 6
+            self._fast_grid = bool(rate > 1.25 * self.fps)
+        return ori_q, acc, (degraded, t_last)
+
+    def _run_calibrators(self, now: float) -> None:
+        for p in self.performers:
             c = p.calibrator
-            if c.state in ACTIVE_CAL:
-                c.push(fr.ori, fr.acc, now, fr.degraded)
-                if c.state != p.last_state:
-                    if c.state == "done":
-                        p.calibration = c.result
-                        p.needs_reset = True
-                        if p.translator is not None:
-                            p.translator.reset()
-                        self.events.append(("calibrated", p.cfg.id, p.calibration))
-                    self._cal_event(p)
-        ori, acc = self._calibrated(frames)
-        norm = normalize(ori, acc)
-        self._reset_rows([p for p in self.performers if p.needs_reset])
-        out = self.stream.step(norm.x)
-        local = out["local_rotations"].clone()
-        local[:, 0] = norm.root_ori
-        rest = torch.stack([p.rest for p in self.performers])
-        root = rest[:, 0].clone()
+            if not c.state.active:
+                continue
+            fr = p.assembler.frame(now)
+            c.push(fr.ori, fr.acc, now, fr.degraded)
+            if c.state != p.last_state:
+                if c.state == CalibrationState.DONE:
+                    p.calibration = c.result
+                    p.needs_reset = True
+                    self.events.append(Calibrated(p.cfg.id, p.calibration))
+                self._cal_event(p)
+
+    def _calibrated(self, ori_q: np.ndarray, acc: np.ndarray):
+        """``Calibration.apply`` for all performers at once (float32): the terms are
+        stacked once per change of any performer's calibration."""
+        cals = [p.calibration or _IDENTITY for p in self.performers]
+        key = tuple(map(id, cals))
+        if self._cal_key != key:
+            self._cal_key = key
+            self._w = np.stack([c.world2body.numpy() for c in cals]).astype(np.float32)[:, None]
+            self._wt = np.swapaxes(self._w[:, 0], -1, -2)
+            self._s = np.stack([c.sensor2bone.numpy() for c in cals]).astype(np.float32)
+            self._o = np.stack([c.acc_offset.numpy() for c in cals]).astype(np.float32)
+        rot = R.quat_to_matrix_np(ori_q)
+        return self._w @ rot @ self._s, acc @ self._wt - self._o
+
+    def _restart_rows(self) -> None:
+        """Restart the model rows of performers that start, calibrate or change body."""
+        rows = [p for p in self.performers if p.needs_reset]
+        if not rows:
+            return
+        if not self._started or len(rows) == len(self.performers):
+            rows = self.performers
+            self.stream.reset(torch.stack([p.meas for p in rows]),
+                              torch.stack([p.initial_pose() for p in rows]))
+            self._started = True
+        else:
+            self.stream.reset_rows([p.index for p in rows], torch.stack([p.meas for p in rows]),
+                                   torch.stack([p.initial_pose() for p in rows]))
+        for p in rows:
+            p.needs_reset = False
+            if p.translator is not None:
+                p.translator.reset()
+
+    def _translate(self, out, acc: np.ndarray, root_ori: np.ndarray) -> np.ndarray:
+        """Each performer's root position: the rest pelvis, or the gait translator's."""
+        root = self.offsets[:, 0].copy()
         if self.translation:
+            joints = out["joint_positions"].numpy()
             for p in self.performers:
                 if p.active:
-                    ankle_acc = acc[p.index, 2:4].numpy()
-                    pos = p.translator.step(out["joint_positions"][p.index].numpy(),
-                                            norm.root_ori[p.index].numpy(), ankle_acc)
-                    root[p.index] = torch.from_numpy(np.asarray(pos, np.float32))
-        glob, pos = forward_kinematics(local, rest, root)
-        quats = R.matrix_to_quat(torch.stack((local, glob))).numpy().astype(np.float32)
-        lq, gq, pos = quats[0], quats[1], pos.numpy().astype(np.float32)
+                    i = p.index
+                    root[i] = p.translator.step(joints[i], root_ori[i], acc[i, 2:4])
+        return root
+
+    def _kinematics(self, root_ori, glob, local, root):
+        """World rotations (``R_root G``, unestimated joints turning with their parent),
+        positions down the chains, quaternions of both, and which rows are usable."""
+        b = len(root_ori)
+        g = np.concatenate((np.broadcast_to(np.eye(3, dtype=np.float32), (b, 1, 3, 3)), glob), 1)
+        world = root_ori[:, None] @ g[:, _SRC]
+        pos = joint_positions_np(world, self.offsets, root)
+        local = local.copy()
+        local[:, 0] = root_ori
+        quats = R.matrix_to_quat_np(np.stack((local, world)))
         # one check for the whole batch: finite everywhere, unit quaternions
         norm2 = (quats.astype(np.float64) ** 2).sum(-1)
         good = (np.isfinite(pos).all(axis=(1, 2)) & np.isfinite(norm2).all(axis=(0, 2))
                 & (np.abs(norm2 - 1.0) < 1e-3).all(axis=(0, 2)))
+        return quats[0], quats[1], pos, good
+
+    def _poses(self, now, lq, gq, pos, good, state) -> list[PerformerPose]:
+        degraded, t_last = state
+        t_us = int(round(now * 1e6))
         poses = []
-        for p, fr in zip(self.performers, frames):
+        for p in self.performers:
             if not p.active:
                 continue
             i = p.index
-            vals = (lq[i].copy(), gq[i].copy(), pos[i].copy())
+            vals = (lq[i], gq[i], pos[i])  # views of this frame's arrays, never written again
             if good[i]:
                 p.last_good = vals
             else:
                 self.stats["nonfinite"] += 1
                 vals = p.last_good or _tpose(p)
-            flags = P.DEGRADED if fr.degraded else 0
-            if p.calibrator.state in ACTIVE_CAL:
+            flags = P.DEGRADED if degraded[i] else 0
+            if p.calibrator.state.active:
                 flags |= P.CALIBRATING
             if p.calibration is None:
                 flags |= P.NOT_CALIBRATED
             if self.translation:
                 flags |= P.TRANSLATION
-            t_last = fr.t_last if math.isfinite(fr.t_last) else now
+            last = t_last[i] if math.isfinite(t_last[i]) else now
             poses.append(PerformerPose(
-                performer=p.cfg.id, seq=p.seq, t_us=int(round(now * 1e6)),
-                local_quats=vals[0], root_position=vals[2][0].copy() if self.translation else None,
+                performer=p.cfg.id, seq=p.seq, t_us=t_us, local_quats=vals[0],
+                root_position=vals[2][0] if self.translation else None,
                 global_quats=vals[1], world_positions=vals[2], flags=flags,
-                latency_us=max(0, int(round((now - t_last) * 1e6)))))
+                latency_us=max(0, int(round((now - last) * 1e6)))))
             p.seq += 1
         return poses
-
-    def _calibrated(self, frames) -> tuple[torch.Tensor, torch.Tensor]:
-        """``Calibration.apply`` (``W R S``, ``W a - o``) for all performers at once: the
-        terms are stacked once per change of any performer's calibration."""
-        cals = [p.calibration or _IDENTITY for p in self.performers]
-        key = tuple(map(id, cals))
-        if getattr(self, "_cal_key", None) != key:
-            self._cal_key = key
-            self._w = torch.stack([c.world2body for c in cals]).float()
-            self._s = torch.stack([c.sensor2bone for c in cals]).float()
-            self._o = torch.stack([c.acc_offset for c in cals]).float()
-        rot = R.quat_to_matrix(torch.from_numpy(np.stack([fr.ori for fr in frames])))
-        acc = torch.from_numpy(np.stack([fr.acc for fr in frames]))
-        return (self._w[:, None] @ rot @ self._s,
-                (acc @ self._w.transpose(-1, -2)) - self._o)
-
-    def _reset_rows(self, rows: list[Performer]) -> None:
-        """Restart some performers' model rows (new body code, initial pose, zero LSTM
-        state) and leave the others' running. Knows ``FIPStream``'s and ``FastFIPStream``'s
-        layouts (every tensor's first rows performer-major); any other stream restarts all."""
-        if not rows:
-            return
-        meas = torch.stack([p.meas for p in self.performers])
-        init = torch.stack([_initial_pose(p) for p in self.performers])
-        stream, b = self.stream, len(self.performers)
-        idx = torch.tensor([p.index for p in rows])
-        ctx = getattr(stream, "ctx", None)
-        with torch.inference_mode():  # the fast runner's state tensors are inference tensors
-            if isinstance(ctx, dict) and ctx["code"].shape[0] == b and hasattr(stream, "model"):
-                new = stream.model.encode(meas[idx], init[idx])
-                for k, v in new.items():
-                    ctx[k][idx] = v
-                _zero_rows([t for pair in stream.state or () for t in pair], b, idx, dim=1)
-            elif isinstance(ctx, list) and ctx[1].shape[0] == b and hasattr(stream, "w"):
-                from ..model.fast import context
-                new, _ = context(stream.w, stream.model, meas[idx], init[idx])
-                for t, v in zip(ctx, new):
-                    t.view(b, -1, *t.shape[1:])[idx] = v.view(len(idx), -1, *v.shape[1:])
-                _zero_rows(stream.state or [], b, idx, dim=0)
-            elif _onnx_feeds(stream, b) is not None:  # ONNX Runtime: batch-first arrays
-                from ..model.fast import context
-                from ..model.onnx_export import pack_context
-                feeds = _onnx_feeds(stream, b)
-                new, _ = context(stream.w, stream.model, meas[idx], init[idx])
-                sel = idx.numpy()
-                feeds["context"][sel] = pack_context(new).numpy()
-                for k in ("state_integral", "state_upper", "state_lower"):
-                    feeds[k] = feeds[k].copy()  # ORT's outputs may be read-only
-                    feeds[k][sel] = 0.0
-            else:
-                stream.reset(meas, init)
-        for p in rows:
-            p.needs_reset = False
-            if p.translator is not None:
-                p.translator.reset()
 
     # -- what clients see ---------------------------------------------------------------
 
@@ -381,9 +427,9 @@ class Engine:
                                 float(np.linalg.norm(fr.acc[i])))
                      for i, s in enumerate(_SITES)]
             c = p.calibrator
-            state = c.state if c.state != "none" or p.calibration is None else "done"
+            state = c.state if c.state != CalibrationState.NONE or p.calibration is None else CalibrationState.DONE
             out.append(dict(performer=p.cfg.id, fps=fps, latency_ms=latency_ms,
-                            degraded=fr.degraded, sites=sites, calibration_state=state,
+                            degraded=fr.degraded, sites=sites, calibration_state=str(state),
                             remaining_s=c.remaining_s))
         return out
 
@@ -391,33 +437,8 @@ class Engine:
 _IDENTITY = Calibration()
 
 
-def _initial_pose(p: Performer) -> torch.Tensor:
-    pose = p.calibration.pose if p.calibration is not None else "tpose"
-    return calibration_pose(pose).to(torch.float32)
-
-
-def _onnx_feeds(stream, b: int):
-    """The ONNX Runtime runner's input arrays (FastFIPStream with that backend), if any."""
-    ort = getattr(stream, "_ort", None) or stream
-    feeds = getattr(ort, "feeds", None)
-    if isinstance(feeds, dict) and "context" in feeds and feeds["context"].shape[0] == b:
-        return feeds
-    return None
-
-
-def _zero_rows(tensors, b: int, idx: torch.Tensor, dim: int) -> None:
-    """Zero performers ``idx`` in recurrent state tensors whose ``dim`` holds ``b * k`` rows."""
-    for t in tensors:
-        shape = t.shape[:dim] + (b, -1) + t.shape[dim + 1:]
-        v = t.view(shape)
-        if dim == 0:
-            v[idx] = 0.0
-        else:
-            v[:, idx] = 0.0
-
-
 def _tpose(p: Performer):
     q = np.zeros((24, 4), np.float32)
     q[:, 0] = 1.0
-    pos = forward_kinematics(torch.eye(3).expand(24, 3, 3), p.rest)[1].numpy().astype(np.float32)
-    return q, q.copy(), pos
+    eye = np.broadcast_to(np.eye(3, dtype=np.float32), (24, 3, 3))
+    return q, q.copy(), joint_positions_np(eye, p.offsets, p.offsets[0])

@@ -1,6 +1,6 @@
 """Drift and foot skating of the gait-based root translation on held-out clips.
 
-``evaluate_translation`` runs ``fip_bridge.server.translation.GaitTranslator`` over the
+``evaluate_translation`` runs ``fip_bridge.motion.translation.GaitTranslator`` over the
 sequences of a dataset split, fed by root-relative joint positions in the root frame
 (ground truth by default; pass ``predict`` to evaluate a model's poses), and compares the
 root's horizontal path with the ground truth, next to a zero-velocity baseline (the root
@@ -28,7 +28,7 @@ import torch
 
 from ..body import rotations as R
 from ..body.joints import POSITION_JOINTS
-from ..server.translation import GaitTranslator
+from ..motion.translation import GaitTranslator
 from .shards import FPS, iter_sequences
 
 CONTACT_SPEED = 0.2  # m/s: a ground-truth ankle slower than this is planted

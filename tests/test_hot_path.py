@@ -1,0 +1,71 @@
+"""The server's per-frame numpy twins equal the torch functions they stand in for, and the
+engine's per-stage profile covers every stage."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from fip_bridge.body import kinematics as K
+from fip_bridge.body import rotations as R
+from fip_bridge.imu.normalization import normalize, normalize_np
+from fip_bridge.model import FIP
+from fip_bridge.model.fast import FastFIPStream
+from fip_bridge.server.config import DEFAULT_MEASUREMENTS, PerformerConfig, default_sites
+from fip_bridge.server.engine import Engine
+from fip_bridge.server.profile import STAGES, StageTimes
+from fip_bridge.sensors.sample import SensorSample
+from server_fixtures import SITES, motion
+
+
+def test_rotation_twins():
+    g = torch.Generator().manual_seed(0)
+    q = R.quat_normalize(torch.randn(2000, 4, generator=g, dtype=torch.float64))
+    m = R.quat_to_matrix(q)
+    assert np.abs(R.quat_to_matrix_np(q.numpy()) - m.numpy()).max() < 1e-15
+    assert np.abs(R.matrix_to_quat_np(m.numpy()) - R.matrix_to_quat(m).numpy()).max() < 1e-12
+    # the hard cases: half turns about each axis, and near them; w >= 0 as the torch one
+    aa = torch.tensor([[np.pi, 0, 0], [0, np.pi, 0], [0, 0, np.pi], [0, 0, np.pi - 1e-5],
+                       [0, 0, 0]], dtype=torch.float64)
+    mm = R.axis_angle_to_matrix(aa)
+    got = R.matrix_to_quat_np(mm.numpy().reshape(1, 5, 3, 3))[0]
+    assert np.allclose(got, R.matrix_to_quat(mm).numpy(), atol=1e-12) and (got[:, 0] >= 0).all()
+    f32 = m.float().numpy()
+    assert R.matrix_to_quat_np(f32).dtype == np.float32
+
+
+def test_fk_and_normalisation_twins():
+    g = torch.Generator().manual_seed(1)
+    loc = R.axis_angle_to_matrix(torch.randn(5, 24, 3, generator=g))
+    rest, root = torch.randn(5, 24, 3, generator=g), torch.randn(5, 3, generator=g)
+    glob, pos = K.forward_kinematics(loc, rest, root)
+    got = K.joint_positions_np(glob.numpy(), K.rest_offsets(rest).numpy(), root.numpy())
+    assert np.abs(got - pos.numpy()).max() < 1e-5
+    ori = R.axis_angle_to_matrix(torch.randn(5, 6, 3, generator=g))
+    acc = torch.randn(5, 6, 3, generator=g)
+    ref = normalize(ori, acc)
+    x, root_ori = normalize_np(ori.numpy(), acc.numpy())
+    assert np.abs(x - ref.x.numpy()).max() < 1e-6 and np.array_equal(root_ori, ref.root_ori.numpy())
+
+
+def test_engine_pose_equals_torch_fk_of_its_rotations_and_profiles_every_stage():
+    torch.manual_seed(0)
+    perf = [PerformerConfig(i, f"p{i}", dict(DEFAULT_MEASUREMENTS), default_sites(i)) for i in range(3)]
+    e = Engine(perf, FastFIPStream(FIP().eval(), backend="torch"))
+    poses = []
+    for k in range(20):
+        for pid in range(3):
+            e.ingest([SensorSample("udp", f"{pid}:{SITES[i]}", *motion(k + 7 * pid, i), k / 60)
+                      for i in range(6)], k / 60)
+        poses = e.step(k / 60)
+    assert len(poses) == 3
+    for p, pose in zip(e.performers, poses):
+        # the world pose is FK of the local rotations sent (joint 0: the pelvis in the world)
+        local = R.quat_to_matrix(torch.from_numpy(pose.local_quats).double())
+        glob, pos = K.forward_kinematics(local, p.rest.double())
+        assert np.abs(pos.numpy() - pose.world_positions).max() < 1e-4
+        assert np.abs(R.matrix_to_quat(glob).numpy() - pose.global_quats).max() < 1e-4
+        assert np.allclose((pose.local_quats.astype(np.float64) ** 2).sum(-1), 1.0, atol=1e-5)
+    s = StageTimes.summary(e.profile.ms[:e.profile.frames])
+    assert s["frames"] == 20 and set(STAGES) <= set(s)
+    assert s["model"]["median_ms"] > 0 and s["fk"]["median_ms"] > 0
