@@ -1,10 +1,15 @@
 #!/usr/bin/env bash
-# C# tests of the Unity package (unity_package/, issue 5), without Unity: compile Runtime/Core
-# alone, then Runtime/Unity, Editor and the sample against the hand-written UnityEngine /
-# UnityEditor stubs in unity_package/Tests~/Stubs, all with -warnaserror; run the NUnit tests,
-# including the live one against a real `fip-bridge demo` server on 127.0.0.1 (started and
-# stopped here by pid, next to a Python client recording the same frames). Prints one line
-# "C# tests: N passed, N failed" and fails if any failed or none ran.
+# C# tests of the Unity package (unity_package/, issues 5 and 14), without Unity: compile
+# Runtime/Core alone, then Runtime/Unity, Editor and the sample against the hand-written
+# UnityEngine / UnityEditor stubs in unity_package/Tests~/Stubs, all with -warnaserror, three
+# times: as for Unity 2021.3, with UNITY_2023_1_OR_NEWER (Unity 6: FindObjectOfType is an
+# obsolete error there) and with UNITY_WEBGL (the WebGL guard). Run the NUnit tests (Core, and
+# the Unity layer against the stubs), including the live ones against two real
+# `fip-bridge demo` servers on 127.0.0.1 (started and stopped here by pid): one next to a
+# Python client recording the same frames, one that the liveness test freezes with SIGSTOP.
+# Checks the release files (unity_package/Tools~/release.py check). Prints the measured
+# allocation and liveness lines, then "C# tests: N passed, N failed"; fails if any failed
+# or none ran.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PKG=unity_package
@@ -21,9 +26,10 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 
 OUT=$(mktemp -d "${TMPDIR:-/tmp}/fip-unity.XXXXXX")
-SERVER_PID=""; REC_PID=""
+SERVER_PID=""; REC_PID=""; STOP_PID=""
 cleanup() {
-    for pid in $REC_PID $SERVER_PID; do
+    [ -n "$STOP_PID" ] && kill -CONT "$STOP_PID" 2>/dev/null || true   # in case a test left it frozen
+    for pid in $REC_PID $SERVER_PID $STOP_PID; do
         kill "$pid" 2>/dev/null || true
         wait "$pid" 2>/dev/null || true
     done
@@ -33,25 +39,34 @@ trap cleanup EXIT
 
 # The package's own checks: package.json, asmdefs, a .meta with its stable GUID everywhere.
 python3 "$PKG/Tests~/check_package.py" "$PKG"
+# The release: package.json's repository URL and version agree with every install line in the
+# docs and the CHANGELOG (release.py sets them; its tag step is tested in a scratch clone).
+python3 "$PKG/Tools~/release.py" check
+python3 "$PKG/Tools~/test_release.py"
 
 MCS=(mcs -langversion:7.2 -warnaserror -debug- -target:library)
 NUNIT=/usr/lib/cli/nunit.framework-2.6.3/nunit.framework.dll
 src() { find "$@" -name '*.cs' | LC_ALL=C sort; }
 "${MCS[@]}" -out:"$OUT/FipBridge.Core.dll" $(src "$PKG/Runtime/Core")
-"${MCS[@]}" -out:"$OUT/UnityEngine.dll" "$PKG/Tests~/Stubs/UnityEngine.cs"
-"${MCS[@]}" -out:"$OUT/UnityEditor.dll" -r:"$OUT/UnityEngine.dll" "$PKG/Tests~/Stubs/UnityEditor.cs"
-"${MCS[@]}" -out:"$OUT/FipBridge.Unity.dll" -r:"$OUT/UnityEngine.dll" -r:"$OUT/FipBridge.Core.dll" $(src "$PKG/Runtime/Unity")
-"${MCS[@]}" -out:"$OUT/FipBridge.Editor.dll" -r:"$OUT/UnityEngine.dll" -r:"$OUT/UnityEditor.dll" \
-    -r:"$OUT/FipBridge.Core.dll" -r:"$OUT/FipBridge.Unity.dll" $(src "$PKG/Editor")
-"${MCS[@]}" -out:"$OUT/FipBridge.Samples.dll" -r:"$OUT/UnityEngine.dll" -r:"$OUT/FipBridge.Core.dll" \
-    -r:"$OUT/FipBridge.Unity.dll" $(src "$PKG/Samples~")
+# The Unity side for each API level; the last (plain 2021.3) build is the one tested.
+for defines in -define:UNITY_2023_1_OR_NEWER -define:UNITY_WEBGL -define:FIP_PLAIN; do
+    "${MCS[@]}" $defines -out:"$OUT/UnityEngine.dll" "$PKG/Tests~/Stubs/UnityEngine.cs"
+    "${MCS[@]}" $defines -out:"$OUT/UnityEditor.dll" -r:"$OUT/UnityEngine.dll" "$PKG/Tests~/Stubs/UnityEditor.cs"
+    "${MCS[@]}" $defines -out:"$OUT/FipBridge.Unity.dll" -r:"$OUT/UnityEngine.dll" -r:"$OUT/FipBridge.Core.dll" $(src "$PKG/Runtime/Unity")
+    "${MCS[@]}" $defines -out:"$OUT/FipBridge.Editor.dll" -r:"$OUT/UnityEngine.dll" -r:"$OUT/UnityEditor.dll" \
+        -r:"$OUT/FipBridge.Core.dll" -r:"$OUT/FipBridge.Unity.dll" $(src "$PKG/Editor")
+    "${MCS[@]}" $defines -out:"$OUT/FipBridge.Samples.dll" -r:"$OUT/UnityEngine.dll" -r:"$OUT/FipBridge.Core.dll" \
+        -r:"$OUT/FipBridge.Unity.dll" $(src "$PKG/Samples~")
+done
 "${MCS[@]}" -out:"$OUT/FipBridge.Tests.dll" -r:"$OUT/FipBridge.Core.dll" -r:"$NUNIT" \
     $(src "$PKG/Tests~/Core" "$PKG/Tests~/Live")
+"${MCS[@]}" -out:"$OUT/FipBridge.UnityTests.dll" -r:"$OUT/FipBridge.Core.dll" -r:"$OUT/FipBridge.Unity.dll" \
+    -r:"$OUT/UnityEngine.dll" -r:"$NUNIT" $(src "$PKG/Tests~/Unity")
 
 # The live server: the shipped model if installed, else the real architecture with random
 # weights (the wire does not care what the network learned).
 export FIP_VECTORS="$PWD/protocol/vectors"
-unset FIP_LIVE_URL FIP_LIVE_RECORD
+unset FIP_LIVE_URL FIP_LIVE_RECORD FIP_LIVE_STOP_URL FIP_LIVE_STOP_PID
 LIVE_ERROR=""
 if command -v fip-bridge >/dev/null 2>&1 && fip-bridge demo --help 2>/dev/null | grep -q -- '--port'; then
     CKPT=()
@@ -60,16 +75,24 @@ if command -v fip-bridge >/dev/null 2>&1 && fip-bridge demo --help 2>/dev/null |
 save_checkpoint(sys.argv[1], FIP().eval(), {'note': 'random weights, for the C# live test'})" "$OUT/random.pt"
         CKPT=(--checkpoint "$OUT/random.pt")
     fi
-    PORT=$(python3 -c "import socket; s = socket.socket(); s.bind(('127.0.0.1', 0)); print(s.getsockname()[1])")
+    free_port() { python3 -c "import socket; s = socket.socket(); s.bind(('127.0.0.1', 0)); print(s.getsockname()[1])"; }
+    wait_port() {   # port pid: until it accepts, or the server died
+        for _ in $(seq 1 300); do
+            python3 -c "import socket, sys; socket.create_connection(('127.0.0.1', int(sys.argv[1])), 0.5)" "$1" 2>/dev/null && return 0
+            kill -0 "$2" 2>/dev/null || return 1
+            sleep 0.3
+        done
+        return 1
+    }
+    PORT=$(free_port)
     fip-bridge demo --host 127.0.0.1 --port "$PORT" --seconds 300 --vmc off --threads 1 "${CKPT[@]}" \
         >"$OUT/server.log" 2>&1 &
     SERVER_PID=$!
-    for _ in $(seq 1 300); do
-        python3 -c "import socket, sys; socket.create_connection(('127.0.0.1', int(sys.argv[1])), 0.5)" "$PORT" 2>/dev/null && break
-        kill -0 "$SERVER_PID" 2>/dev/null || break
-        sleep 0.3
-    done
-    if kill -0 "$SERVER_PID" 2>/dev/null; then
+    STOP_PORT=$(free_port)
+    fip-bridge demo --host 127.0.0.1 --port "$STOP_PORT" --seconds 300 --vmc off --threads 1 "${CKPT[@]}" \
+        >"$OUT/server-stop.log" 2>&1 &
+    STOP_PID=$!
+    if wait_port "$PORT" "$SERVER_PID"; then
         python3 "$PKG/Tests~/Live/record_frames.py" "ws://127.0.0.1:$PORT/ws" "$OUT/python-frames.jsonl" 240 \
             >"$OUT/recorder.log" 2>&1 &
         REC_PID=$!
@@ -77,12 +100,19 @@ save_checkpoint(sys.argv[1], FIP().eval(), {'note': 'random weights, for the C# 
     else
         LIVE_ERROR="fip-bridge demo did not start: $(tail -3 "$OUT/server.log" | tr '\n' ' ')"
     fi
+    if wait_port "$STOP_PORT" "$STOP_PID"; then
+        export FIP_LIVE_STOP_URL="ws://127.0.0.1:$STOP_PORT/ws" FIP_LIVE_STOP_PID="$STOP_PID"
+    else
+        LIVE_ERROR="${LIVE_ERROR}second fip-bridge demo did not start: $(tail -3 "$OUT/server-stop.log" | tr '\n' ' ')"
+    fi
 else
     echo "C# live test: skipped (no 'fip-bridge demo --port' on this machine)" >&2
 fi
 
-(cd "$OUT" && nunit-console -nologo -noshadow FipBridge.Tests.dll -xml=TestResult.xml >nunit.log 2>&1) || true
+(cd "$OUT" && nunit-console -nologo -noshadow FipBridge.Tests.dll FipBridge.UnityTests.dll -xml=TestResult.xml >nunit.log 2>&1) || true
 [ -f "$OUT/TestResult.xml" ] || { tail -40 "$OUT/nunit.log" >&2; echo "C# tests: 0 passed, 1 failed"; exit 1; }
+# The measurements the tests print (bytes per frame, liveness timings, missing-bone errors).
+grep -hE '^\.*(alloc|liveness|missing bones|missing Chest)[^:]*:' "$OUT/nunit.log" | sed -E 's/^\.+//' || true
 
 python3 - "$OUT/TestResult.xml" "$LIVE_ERROR" <<'EOF'
 import sys, xml.etree.ElementTree as ET

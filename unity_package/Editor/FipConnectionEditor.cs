@@ -20,7 +20,11 @@ namespace FipBridge.Unity.Editor
                 EditorGUILayout.HelpBox("Enter Play mode to connect. Start a server first, e.g. `fip-bridge demo`.", MessageType.Info);
                 return;
             }
-            EditorGUILayout.LabelField("State", c.State.ToString());
+            EditorGUILayout.LabelField("State", c.State + (c.Paused ? " (app paused)" : ""));
+            if (c.State == ConnectionState.Connected)
+                EditorGUILayout.LabelField("Last message", (c.SecondsSinceLastMessage * 1000).ToString("F0") + " ms ago");
+            if (c.Connects > 1 || c.LivenessTimeouts > 0)
+                EditorGUILayout.LabelField("Reconnects", (c.Connects - 1) + "  (" + c.LivenessTimeouts + " after the server went silent)");
             if (c.State != ConnectionState.Connected && !string.IsNullOrEmpty(c.LastError))
                 EditorGUILayout.HelpBox(c.LastError, MessageType.Warning);
             HelloMessage hello = c.Hello;

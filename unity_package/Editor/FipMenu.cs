@@ -26,7 +26,7 @@ namespace FipBridge.Unity.Editor
                 EditorUtility.DisplayDialog("FIP Bridge", go.name + " is not a Humanoid: set its Rig > Animation Type to Humanoid.", "OK");
                 return;
             }
-            if (Object.FindObjectOfType<FipConnection>() == null)
+            if (FipUnityCompat.FindFirst<FipConnection>() == null)
             {
                 var c = new GameObject("FIP Connection");
                 c.AddComponent<FipConnection>();

@@ -2,6 +2,8 @@
 // local clock in, state out), thread-safe: the receive thread calls Receive, the main thread
 // reads. Frames go into one PerformerBuffer per performer, converted to Unity's convention
 // when the server sends the model's. Bad messages are counted and dropped, never thrown.
+// The receive path allocates nothing per frame in steady state: one reused MessageDecoder,
+// frames converted in place and copied into the buffers, events drained into a caller's list.
 using System;
 using System.Collections.Generic;
 using System.Threading;
@@ -17,6 +19,9 @@ namespace FipBridge
         readonly Dictionary<int, CalibrationMessage> _calibration = new Dictionary<int, CalibrationMessage>();
         readonly Dictionary<long, string> _pendingConvention = new Dictionary<long, string>();
         readonly Queue<FipMessage> _events = new Queue<FipMessage>();
+        readonly object _decodeLock = new object();
+        readonly MessageDecoder _decoder = new MessageDecoder();
+        readonly List<int> _announcedIds = new List<int>();
         long _nextId;
         double _delay = 1.0 / 30.0;
 
@@ -37,7 +42,8 @@ namespace FipBridge
         public double RoundTripMs { get; private set; }
 
         /// <summary>Each frame as buffered (Unity convention), raised on the receive thread:
-        /// for recording or custom consumers. Keep handlers short.</summary>
+        /// for recording or custom consumers. Keep handlers short. The frame object is reused
+        /// for the next message: Clone() it to keep it.</summary>
         public event Action<FrameMessage> FrameReceived;
 
         public FipSession() { Convention = Protocol.Unity; }
@@ -82,34 +88,32 @@ namespace FipBridge
         }
 
         /// <summary>One received binary message. Returns the message, or null when it was bad
-        /// (counted in DecodeErrors).</summary>
+        /// (counted in DecodeErrors). A frame returned here is reused by the next call.</summary>
         public FipMessage Receive(byte[] data, int count, double nowSeconds)
         {
-            FipMessage m;
-            try { m = ProtocolDecoder.Decode(data, 0, count, MaxMessageBytes); }
-            catch (ProtocolException e)
+            lock (_decodeLock)   // one decoder; in practice only the receive thread calls this
             {
-                lock (_lock) { DecodeErrors++; LastDecodeError = e.Code + ": " + e.Message; }
-                return null;
+                FipMessage m;
+                try { m = _decoder.Decode(data, 0, count, MaxMessageBytes); }
+                catch (ProtocolException e)
+                {
+                    lock (_lock) { DecodeErrors++; LastDecodeError = e.Code + ": " + e.Message; }
+                    return null;
+                }
+                var frame = m as FrameMessage;
+                if (frame != null) HandleFrame(frame, true, nowSeconds);
+                else Handle(m, nowSeconds);
+                return m;
             }
-            Handle(m, nowSeconds);
-            return m;
         }
 
+        /// <summary>A message decoded elsewhere (tests, replays); frames are copied, never kept.</summary>
         public void Handle(FipMessage m, double nowSeconds)
         {
             var frame = m as FrameMessage;
             if (frame != null)
             {
-                lock (_lock)
-                {
-                    MessagesReceived++;
-                    if (Convention == Protocol.Model) frame = frame.ModelToUnity();
-                    BufferOf(frame.Performer).Push(frame, nowSeconds);
-                    ServerLatencyMs = frame.LatencyUs / 1000.0;
-                }
-                var handler = FrameReceived;   // frames are not queued as events: too many
-                if (handler != null) handler(frame);
+                HandleFrame(frame, false, nowSeconds);
                 return;
             }
             lock (_lock)
@@ -119,9 +123,11 @@ namespace FipBridge
                 {
                     Hello = (HelloMessage)m;
                     Convention = Hello.Convention;
-                    SetPerformers(Hello.Performers);
+                    if (Hello.Convention == Protocol.Model && Hello.RestOffsets != null)
+                        for (int j = 0; j < Hello.RestOffsets.Length; j++) Hello.RestOffsets[j] = Hello.RestOffsets[j].ModelToUnity();
+                    SetPerformers(Hello.Performers, Hello.Convention);
                 }
-                else if (m is PerformersMessage) SetPerformers(((PerformersMessage)m).Performers);
+                else if (m is PerformersMessage) SetPerformers(((PerformersMessage)m).Performers, ((PerformersMessage)m).Convention);
                 else if (m is StatusMessage) _status[((StatusMessage)m).Performer] = (StatusMessage)m;
                 else if (m is CalibrationMessage) _calibration[((CalibrationMessage)m).Performer] = (CalibrationMessage)m;
                 else if (m is AckMessage)
@@ -150,11 +156,48 @@ namespace FipBridge
             }
         }
 
-        void SetPerformers(List<PerformerInfo> list)
+        void HandleFrame(FrameMessage frame, bool owned, double nowSeconds)
+        {
+            lock (_lock)
+            {
+                MessagesReceived++;
+                // Our decoder's frame is converted in place; someone else's is left as it is.
+                if (Convention == Protocol.Model)
+                {
+                    if (owned) frame.ModelToUnityInPlace();
+                    else frame = frame.ModelToUnity();
+                }
+                BufferOf(frame.Performer).Push(frame, nowSeconds);
+                ServerLatencyMs = frame.LatencyUs / 1000.0;
+            }
+            var handler = FrameReceived;   // frames are not queued as events: too many
+            if (handler != null) handler(frame);
+        }
+
+        /// <summary>Queue a local event (e.g. a connection state change) for DrainEvents.</summary>
+        public void Enqueue(FipMessage m)
+        {
+            lock (_lock)
+            {
+                _events.Enqueue(m);
+                while (_events.Count > MaxQueuedEvents) _events.Dequeue();
+            }
+        }
+
+        void SetPerformers(List<PerformerInfo> list, string convention)
         {
             _performers.Clear();
-            foreach (var p in list) _performers[p.Id] = p;
+            foreach (var p in list)
+            {
+                // Rest offsets are kept in Unity's convention, whatever the message's.
+                if (convention == Protocol.Model && p.RestOffsets != null)
+                    for (int j = 0; j < p.RestOffsets.Length; j++) p.RestOffsets[j] = p.RestOffsets[j].ModelToUnity();
+                _performers[p.Id] = p;
+            }
             foreach (var p in list) BufferOf(p.Id);
+            _announcedIds.Clear();
+            _announcedIds.AddRange(_performers.Keys);
+            _announcedIds.Sort();
         }
 
         PerformerBuffer BufferOf(int id)
@@ -171,16 +214,36 @@ namespace FipBridge
         /// <summary>The buffer of a performer, created on first use (frames may come first).</summary>
         public PerformerBuffer Buffer(int performer) { lock (_lock) return BufferOf(performer); }
 
-        /// <summary>Non-frame messages received since the last call, oldest first (for the main thread).</summary>
+        /// <summary>Non-frame messages received since the last call, oldest first, in a new
+        /// list. Per frame, prefer DrainEvents(list), which allocates nothing.</summary>
         public List<FipMessage> DrainEvents()
         {
+            var list = new List<FipMessage>();
+            DrainEvents(list);
+            return list;
+        }
+
+        /// <summary>Move the queued events into `into` (cleared first), oldest first; returns
+        /// how many. Reuse one list from Update: no garbage per frame.</summary>
+        public int DrainEvents(List<FipMessage> into)
+        {
+            into.Clear();
             lock (_lock)
             {
-                var list = new List<FipMessage>(_events);
-                _events.Clear();
-                return list;
+                while (_events.Count > 0) into.Add(_events.Dequeue());
             }
+            return into.Count;
         }
+
+        /// <summary>The id of the index-th performer the server announced, in ascending id
+        /// order; -1 past the end. Ids need not be contiguous (0, 3, 7 ...).</summary>
+        public int PerformerIdAt(int index)
+        {
+            lock (_lock) return index >= 0 && index < _announcedIds.Count ? _announcedIds[index] : -1;
+        }
+
+        /// <summary>How many performers the server announced.</summary>
+        public int PerformerCount { get { lock (_lock) return _announcedIds.Count; } }
 
         public List<PerformerInfo> Performers
         {
@@ -219,7 +282,8 @@ namespace FipBridge
             lock (_lock) return _calibration.TryGetValue(performer, out c) ? c : null;
         }
 
-        /// <summary>A performer's T-pose offsets: their own, else the hello's canonical ones.</summary>
+        /// <summary>A performer's T-pose offsets (Unity convention): their own, else the
+        /// hello's canonical ones. Shared: do not modify.</summary>
         public Vec3[] RestOffsets(int performer)
         {
             lock (_lock)

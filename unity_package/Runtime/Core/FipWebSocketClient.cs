@@ -1,6 +1,10 @@
 // The thin transport: System.Net.WebSockets.ClientWebSocket on a background thread, with
 // reconnect and exponential backoff (servers restart; the avatar should resume by itself).
 // It only moves whole binary messages; decoding and state live in FipSession.
+// Liveness: TCP can take minutes to notice a dead peer (Wi-Fi drop, a suspended headset, a
+// frozen server), so a watchdog aborts the connection when nothing has arrived for
+// LivenessTimeoutSeconds (the server answers the heartbeat's pings, so even an idle server
+// talks), and a connect attempt that hangs is given up after ConnectTimeoutSeconds.
 using System;
 using System.Net.WebSockets;
 using System.Threading;
@@ -33,12 +37,24 @@ namespace FipBridge
         public readonly Uri Uri;
         public readonly int MaxMessageBytes;
         public readonly Backoff Backoff = new Backoff();
+        /// <summary>No message for this long: the connection is presumed dead, aborted and
+        /// re-opened with the backoff. 0 turns the watchdog off.</summary>
+        public double LivenessTimeoutSeconds = 3.0;
+        /// <summary>A connect (TCP + WebSocket handshake) that takes longer is abandoned.</summary>
+        public double ConnectTimeoutSeconds = 5.0;
+        /// <summary>While connected, Heartbeat is raised this often (FipClient sends a ping).</summary>
+        public double HeartbeatSeconds = 1.0;
 
         /// <summary>Raised on the background thread with each whole binary message; the array
         /// is reused after the handler returns, so copy what you keep.</summary>
         public event Action<byte[], int> MessageReceived;
         /// <summary>Raised on the background thread after each (re)connect.</summary>
         public event Action Connected;
+        /// <summary>Raised on a background thread every HeartbeatSeconds while connected.</summary>
+        public event Action Heartbeat;
+        /// <summary>Raised (on whichever thread changed it) with the new state and the reason
+        /// (LastError, or "" when connected).</summary>
+        public event Action<ConnectionState, string> StateChanged;
 
         volatile ConnectionState _state = ConnectionState.Stopped;
         volatile ClientWebSocket _ws;
@@ -47,19 +63,63 @@ namespace FipBridge
         readonly Random _random = new Random();
         CancellationTokenSource _cts;
         Thread _thread;
-        long _connects, _oversized, _textMessages;
+        long _connects, _oversized, _textMessages, _livenessTimeouts;
+        long _lastMessageTicks = System.Diagnostics.Stopwatch.GetTimestamp();
 
+        /// <exception cref="ArgumentException">the URL is not a usable ws:// or wss:// URL
+        /// (the message says why; see TryParseUrl)</exception>
         public FipWebSocketClient(string url, string token = null, int maxMessageBytes = Protocol.DefaultMaxServerMessageBytes)
         {
             Uri = WithToken(url, token);
             MaxMessageBytes = Math.Max(1024, maxMessageBytes);
         }
 
+        /// <summary>Check a server URL without throwing: ws:// or wss://, a host, a port in
+        /// 1..65535. error is a one-line reason (with an example of a good URL) or null.</summary>
+        public static bool TryParseUrl(string url, out Uri uri, out string error)
+        {
+            uri = null;
+            error = null;
+            const string example = " (expected something like ws://192.168.1.20:8765/ws)";
+            if (string.IsNullOrEmpty(url) || url.Trim().Length == 0) { error = "the server URL is empty" + example; return false; }
+            url = url.Trim();
+            if (!url.StartsWith("ws://", StringComparison.OrdinalIgnoreCase) && !url.StartsWith("wss://", StringComparison.OrdinalIgnoreCase))
+            {
+                error = "'" + url + "' must start with ws:// or wss://" + example;
+                return false;
+            }
+            // Uri accepts ports above 65535 on some runtimes and throws on others: check first.
+            int hostStart = url.IndexOf("//", StringComparison.Ordinal) + 2;
+            int hostEnd = url.IndexOfAny(new[] { '/', '?', '#' }, hostStart);
+            string authority = hostEnd < 0 ? url.Substring(hostStart) : url.Substring(hostStart, hostEnd - hostStart);
+            int colon = authority.LastIndexOf(':');
+            if (colon >= 0 && authority.IndexOf(']') < colon)
+            {
+                string port = authority.Substring(colon + 1);
+                int p;
+                if (!int.TryParse(port, System.Globalization.NumberStyles.None, System.Globalization.CultureInfo.InvariantCulture, out p) || p < 1 || p > 65535)
+                {
+                    error = "'" + url + "': port '" + port + "' is not a number from 1 to 65535" + example;
+                    return false;
+                }
+            }
+            Uri parsed;
+            if (!Uri.TryCreate(url, UriKind.Absolute, out parsed) || string.IsNullOrEmpty(parsed.Host))
+            {
+                error = "'" + url + "' is not a valid URL" + example;
+                return false;
+            }
+            uri = parsed;
+            return true;
+        }
+
         /// <summary>ws://host:port/ws plus ?token=... (escaped) when a token is given.</summary>
+        /// <exception cref="ArgumentException">a bad URL (never UriFormatException)</exception>
         public static Uri WithToken(string url, string token)
         {
-            var uri = new Uri(url);
-            if (uri.Scheme != "ws" && uri.Scheme != "wss") throw new ArgumentException("URL must start with ws:// or wss://: " + url);
+            Uri uri;
+            string error;
+            if (!TryParseUrl(url, out uri, out error)) throw new ArgumentException(error);
             if (string.IsNullOrEmpty(token)) return uri;
             var b = new UriBuilder(uri);
             string q = b.Query.TrimStart('?');
@@ -69,6 +129,23 @@ namespace FipBridge
 
         public ConnectionState State { get { return _state; } }
         public string LastError { get { return _lastError; } }
+        /// <summary>Connections dropped because the server went silent.</summary>
+        public long LivenessTimeouts { get { return Interlocked.Read(ref _livenessTimeouts); } }
+        /// <summary>Seconds since the last message (or since connecting).</summary>
+        public double SecondsSinceLastMessage
+        {
+            get { return (System.Diagnostics.Stopwatch.GetTimestamp() - Interlocked.Read(ref _lastMessageTicks)) / (double)System.Diagnostics.Stopwatch.Frequency; }
+        }
+
+        void SetState(ConnectionState s)
+        {
+            if (_state == s) return;
+            _state = s;
+            var handler = StateChanged;
+            if (handler != null) handler(s, s == ConnectionState.Connected ? "" : _lastError);
+        }
+
+        void Touch() { Interlocked.Exchange(ref _lastMessageTicks, System.Diagnostics.Stopwatch.GetTimestamp()); }
         public long Connects { get { return Interlocked.Read(ref _connects); } }
         /// <summary>Messages over MaxMessageBytes: the connection was closed with 1009 and re-opened.</summary>
         public long OversizedMessages { get { return Interlocked.Read(ref _oversized); } }
@@ -79,6 +156,7 @@ namespace FipBridge
             if (_thread != null) return;
             _cts = new CancellationTokenSource();
             CancellationToken ct = _cts.Token;
+            SetState(ConnectionState.Connecting);   // at once, so State never reads Stopped after Start
             _thread = new Thread(() => Run(ct)) { IsBackground = true, Name = "fip-bridge websocket" };
             _thread.Start();
         }
@@ -101,7 +179,7 @@ namespace FipBridge
             _cts.Cancel();
             _thread.Join(timeoutMs);
             _thread = null;
-            _state = ConnectionState.Stopped;
+            SetState(ConnectionState.Stopped);
         }
 
         public void Dispose() { Stop(); }
@@ -110,7 +188,7 @@ namespace FipBridge
         {
             try { RunAsync(ct).Wait(); }
             catch (AggregateException) { }   // cancelled while waiting: we are stopping
-            _state = ConnectionState.Stopped;
+            SetState(ConnectionState.Stopped);
         }
 
         async Task RunAsync(CancellationToken ct)
@@ -119,24 +197,46 @@ namespace FipBridge
             var buffer = new byte[MaxMessageBytes];
             while (!ct.IsCancellationRequested)
             {
-                _state = ConnectionState.Connecting;
+                SetState(ConnectionState.Connecting);
                 using (var ws = new ClientWebSocket())
+                using (var link = CancellationTokenSource.CreateLinkedTokenSource(ct))
                 {
+                    bool timedOut = false, dead = false;
                     try
                     {
-                        await ws.ConnectAsync(Uri, ct).ConfigureAwait(false);
+                        // Raced against a delay: mono's ConnectAsync ignores cancellation
+                        // once the handshake is under way.
+                        Task connect = ws.ConnectAsync(Uri, link.Token);
+                        if (ConnectTimeoutSeconds > 0)
+                        {
+                            Task first = await Task.WhenAny(connect, Task.Delay(TimeSpan.FromSeconds(ConnectTimeoutSeconds), ct)).ConfigureAwait(false);
+                            if (first != connect)
+                            {
+                                timedOut = !ct.IsCancellationRequested;
+                                link.Cancel();
+                                try { ws.Abort(); } catch (Exception) { }
+                                Observe(connect);
+                                throw new TimeoutException("connect timed out");
+                            }
+                        }
+                        await connect.ConfigureAwait(false);
                         _ws = ws;
                         attempt = 0;
+                        Touch();
                         Interlocked.Increment(ref _connects);
-                        _state = ConnectionState.Connected;
+                        _lastError = "";
+                        SetState(ConnectionState.Connected);
                         var connected = Connected;
                         if (connected != null) connected();
-                        await ReceiveLoop(ws, buffer, ct).ConfigureAwait(false);
+                        Task watchdog = Watchdog(ws, link, () => dead = true);
+                        try { await ReceiveLoop(ws, buffer, link.Token).ConfigureAwait(false); }
+                        finally { link.Cancel(); await watchdog.ConfigureAwait(false); }
                     }
                     catch (Exception e)
                     {
                         if (ct.IsCancellationRequested) break;
-                        _lastError = Describe(e);
+                        if (timedOut) _lastError = "connect timed out after " + ConnectTimeoutSeconds + " s (is the server running and reachable?)";
+                        else if (!dead) _lastError = Describe(e);
                     }
                     finally
                     {
@@ -144,11 +244,53 @@ namespace FipBridge
                     }
                 }
                 if (ct.IsCancellationRequested) break;
-                _state = ConnectionState.WaitingToReconnect;
+                SetState(ConnectionState.WaitingToReconnect);
                 double delay;
                 lock (_random) delay = Backoff.Delay(attempt++, _random.NextDouble());
                 await Task.Delay(TimeSpan.FromSeconds(delay), ct).ConfigureAwait(false);
             }
+        }
+
+        /// <summary>Raise Heartbeat every HeartbeatSeconds; abort the socket when nothing has
+        /// arrived for LivenessTimeoutSeconds. Ends when `link` is cancelled.</summary>
+        async Task Watchdog(ClientWebSocket ws, CancellationTokenSource link, Action markDead)
+        {
+            double nextBeat = 0, elapsed = 0;
+            const double step = 0.1;
+            while (!link.IsCancellationRequested)
+            {
+                try { await Task.Delay(TimeSpan.FromSeconds(step), link.Token).ConfigureAwait(false); }
+                catch (OperationCanceledException) { return; }
+                elapsed += step;
+                double timeout = LivenessTimeoutSeconds;
+                double silent = SecondsSinceLastMessage;
+                if (timeout > 0 && silent > timeout)
+                {
+                    Interlocked.Increment(ref _livenessTimeouts);
+                    _lastError = string.Format(System.Globalization.CultureInfo.InvariantCulture,
+                        "no message from the server for {0:F1} s: connection presumed dead, reconnecting", silent);
+                    markDead();
+                    link.Cancel();   // ends the pending receive...
+                    try { ws.Abort(); } catch (Exception) { }   // ...and the socket
+                    return;
+                }
+                if (HeartbeatSeconds > 0 && elapsed >= nextBeat)
+                {
+                    nextBeat = elapsed + HeartbeatSeconds;
+                    var beat = Heartbeat;
+                    if (beat != null)
+                    {
+                        try { beat(); }
+                        catch (Exception e) { _lastError = "heartbeat: " + Describe(e); }
+                    }
+                }
+            }
+        }
+
+        /// <summary>Mark an abandoned task's eventual exception as seen.</summary>
+        static void Observe(Task t)
+        {
+            t.ContinueWith(x => { var unused = x.Exception; }, TaskContinuationOptions.OnlyOnFaulted);
         }
 
         static string Describe(Exception e)
@@ -179,6 +321,7 @@ namespace FipBridge
                         return;
                     }
                     count += r.Count;
+                    Touch();
                 } while (!r.EndOfMessage);
 
                 if (r.MessageType != WebSocketMessageType.Binary) { Interlocked.Increment(ref _textMessages); continue; }

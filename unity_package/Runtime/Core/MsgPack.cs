@@ -1,7 +1,8 @@
 // A small msgpack reader and writer (https://github.com/msgpack/msgpack/blob/master/spec.md).
 // Hand-written rather than MessagePack-CSharp: no dependency, and no AOT code generation
-// under IL2CPP. The reader is pull-style (no allocation per number), so decoding a 60 Hz
-// frame boxes nothing; ReadValue() builds a generic tree for tests and unknown messages.
+// under IL2CPP. The reader is pull-style and reusable (Reset): numbers, Skip and keys read
+// through a KeyCache allocate nothing, so decoding a 60 Hz frame makes no garbage;
+// ReadValue() builds a generic tree for tests and unknown messages.
 // Every read is bounds-checked: truncated or malformed input throws MsgPackException.
 // The writer is in MsgPackWriter.cs.
 using System;
@@ -37,13 +38,19 @@ namespace FipBridge
     public class MsgPackReader
     {
         public const int MaxDepth = 64;
-        readonly byte[] _buf;
-        readonly int _end;
+        byte[] _buf;
+        int _end;
         int _pos;
+
+        /// <summary>An empty reader, for Reset.</summary>
+        public MsgPackReader() { _buf = new byte[0]; }
 
         public MsgPackReader(byte[] buffer) : this(buffer, 0, buffer.Length) { }
 
-        public MsgPackReader(byte[] buffer, int offset, int count)
+        public MsgPackReader(byte[] buffer, int offset, int count) { Reset(buffer, offset, count); }
+
+        /// <summary>Read another buffer with the same reader (no allocation).</summary>
+        public void Reset(byte[] buffer, int offset, int count)
         {
             if (buffer == null) throw new ArgumentNullException("buffer");
             if (offset < 0 || count < 0 || offset + count > buffer.Length) throw new ArgumentOutOfRangeException("count");
@@ -200,6 +207,26 @@ namespace FipBridge
             return s;
         }
 
+        /// <summary>A string through a cache of short strings seen before (map keys, type
+        /// names): the same bytes give the same string instance, without allocating.</summary>
+        public string ReadString(KeyCache cache)
+        {
+            if (cache == null) return ReadString();
+            int start = _pos;
+            int n = ReadStringLength();
+            Need(n);
+            string s = cache.Find(_buf, _pos, n);
+            if (s == null)
+            {
+                _pos = start;
+                s = ReadString();
+                cache.Add(_buf, _pos - n, n, s);
+                return s;
+            }
+            _pos += n;
+            return s;
+        }
+
         public byte[] ReadBinary()
         {
             byte b = Byte();
@@ -266,8 +293,73 @@ namespace FipBridge
             return ext;
         }
 
-        /// <summary>Skip one value of any type (unknown keys are ignored, per the protocol).</summary>
-        public void Skip() { ReadValue(0, false); }
+        /// <summary>Skip one value of any type (unknown keys are ignored, per the protocol);
+        /// allocates nothing. Strings are still checked to be valid UTF-8.</summary>
+        public void Skip() { SkipValue(0); }
+
+        void SkipValue(int depth)
+        {
+            if (depth > MaxDepth) throw new MsgPackException("msgpack nested deeper than " + MaxDepth);
+            MsgPackType t = PeekType();
+            byte b = _buf[_pos];
+            switch (t)
+            {
+                case MsgPackType.Nil: _pos++; return;
+                case MsgPackType.Bool: _pos++; return;
+                case MsgPackType.Int:
+                    if (b == 0xcf) { _pos++; Need(8); _pos += 8; return; }
+                    ReadInt64();
+                    return;
+                case MsgPackType.Float: _pos++; SkipBytes(b == 0xca ? 4 : 8); return;
+                case MsgPackType.Str:
+                {
+                    int n = ReadStringLength();
+                    Need(n);
+                    if (!Utf8.IsValid(_buf, _pos, n)) throw new MsgPackException(string.Format("invalid UTF-8 in string at offset {0}", _pos));
+                    _pos += n;
+                    return;
+                }
+                case MsgPackType.Bin:
+                {
+                    _pos++;
+                    int n = b == 0xc4 ? (int)BigEndian(1) : b == 0xc5 ? (int)BigEndian(2) : Length(BigEndian(4));
+                    SkipBytes(n);
+                    return;
+                }
+                case MsgPackType.Ext:
+                {
+                    _pos++;
+                    int n;
+                    switch (b)
+                    {
+                        case 0xd4: n = 1; break;
+                        case 0xd5: n = 2; break;
+                        case 0xd6: n = 4; break;
+                        case 0xd7: n = 8; break;
+                        case 0xd8: n = 16; break;
+                        case 0xc7: n = (int)BigEndian(1); break;
+                        case 0xc8: n = (int)BigEndian(2); break;
+                        default: n = Length(BigEndian(4)); break;
+                    }
+                    SkipBytes(n + 1);   // the type byte, then the data
+                    return;
+                }
+                case MsgPackType.Array:
+                {
+                    int n = ReadArrayHeader();
+                    for (int i = 0; i < n; i++) SkipValue(depth + 1);
+                    return;
+                }
+                default:
+                {
+                    int n = ReadMapHeader();
+                    for (int i = 0; i < 2 * n; i++) SkipValue(depth + 1);
+                    return;
+                }
+            }
+        }
+
+        void SkipBytes(int n) { Need(n); _pos += n; }
 
         /// <summary>One value as a generic tree: null, bool, long (ulong above long.MaxValue),
         /// float, double, string, byte[], List&lt;object&gt;, Dictionary&lt;object, object&gt;, MsgPackExt.</summary>

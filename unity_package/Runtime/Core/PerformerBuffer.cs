@@ -4,6 +4,8 @@
 // each frame (t_us); we map server time to local time by the smallest (arrival - stamp) seen
 // in the buffer (the least-delayed frame), which follows drift as old frames leave.
 // All clocks are passed in (seconds), so the buffer is deterministic and testable.
+// Frames are copied into frames the buffer owns (one per ring slot, made once), so pushing
+// and sampling allocate nothing in steady state.
 using System;
 
 namespace FipBridge
@@ -19,6 +21,7 @@ namespace FipBridge
 
         readonly object _lock = new object();
         readonly Entry[] _ring;
+        readonly FrameMessage _sampled = new FrameMessage();
         int _count, _head;   // _head: index of the newest entry
         double _delay;
 
@@ -52,9 +55,10 @@ namespace FipBridge
 
         public int Count { get { lock (_lock) return _count; } }
 
+        /// <summary>A copy of the newest frame, or null (allocates: for tools and tests).</summary>
         public FrameMessage Latest
         {
-            get { lock (_lock) return _count == 0 ? null : _ring[_head].Frame; }
+            get { lock (_lock) return _count == 0 ? null : _ring[_head].Frame.Clone(); }
         }
 
         public void Clear()
@@ -62,7 +66,8 @@ namespace FipBridge
             lock (_lock) { _count = 0; }
         }
 
-        /// <summary>Add a frame (already in Unity's convention). The buffer keeps the reference.</summary>
+        /// <summary>Add a frame (already in Unity's convention). The buffer copies it, so the
+        /// caller may reuse the frame afterwards.</summary>
         public void Push(FrameMessage frame, double arrivalSeconds)
         {
             if (frame == null) throw new ArgumentNullException("frame");
@@ -92,7 +97,9 @@ namespace FipBridge
                     }
                 }
                 _head = (_head + 1) % _ring.Length;
-                _ring[_head] = new Entry { Frame = frame, ServerS = serverS, ArrivalS = arrivalSeconds };
+                FrameMessage slot = _ring[_head].Frame ?? new FrameMessage();   // made once per slot
+                slot.CopyFrom(frame);
+                _ring[_head] = new Entry { Frame = slot, ServerS = serverS, ArrivalS = arrivalSeconds };
                 if (_count < _ring.Length) _count++;
             }
         }
@@ -101,7 +108,8 @@ namespace FipBridge
 
         /// <summary>Fill local[24] (Unity convention, local to parent) with the pose at
         /// now - delay. Returns false while the buffer is empty. Holds the newest frame rather
-        /// than extrapolating past it.</summary>
+        /// than extrapolating past it. newest is a copy of the newest frame that the buffer
+        /// reuses: valid until the next Sample (read it on the thread that samples).</summary>
         public bool Sample(double nowSeconds, Quat[] local, out Vec3 root, out bool hasRoot, out FrameMessage newest)
         {
             if (local == null || local.Length < Protocol.NumJoints) throw new ArgumentException("local needs 24 entries");
@@ -109,7 +117,8 @@ namespace FipBridge
             {
                 root = Vec3.Zero; hasRoot = false; newest = null;
                 if (_count == 0) return false;
-                newest = _ring[_head].Frame;
+                _sampled.CopyFrom(_ring[_head].Frame);
+                newest = _sampled;
 
                 double offset = double.MaxValue;   // local - server, from the least-delayed frame
                 for (int age = 0; age < _count; age++)

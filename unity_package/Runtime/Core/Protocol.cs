@@ -120,18 +120,60 @@ namespace FipBridge
         public long LatencyUs;
         public Vec3[] Positions;   // 24 world joint positions, only if subscribed with positions
 
+        Vec3[] _positionStorage;
+
+        /// <summary>This frame's own 24-entry positions array, made once (decoders and
+        /// buffers reuse it, so frames with positions allocate nothing in steady state).</summary>
+        public Vec3[] PositionStorage()
+        {
+            if (_positionStorage == null) _positionStorage = new Vec3[Protocol.NumJoints];
+            return _positionStorage;
+        }
+
+        /// <summary>Every field back to its default, keeping the arrays (for reuse).</summary>
+        public void ResetKeepingStorage()
+        {
+            Performer = 0; Seq = 0; TimeUs = 0; HasRootPosition = false; RootPosition = Vec3.Zero;
+            Flags = 0; LatencyUs = 0; Positions = null;
+            if (Rotations == null || Rotations.Length != Protocol.NumJoints) Rotations = new Quat[Protocol.NumJoints];
+        }
+
+        /// <summary>Copy another frame into this one, reusing this one's arrays.</summary>
+        public void CopyFrom(FrameMessage o)
+        {
+            Performer = o.Performer; Seq = o.Seq; TimeUs = o.TimeUs;
+            HasRootPosition = o.HasRootPosition; RootPosition = o.RootPosition;
+            Flags = o.Flags; LatencyUs = o.LatencyUs;
+            if (Rotations == null || Rotations.Length != o.Rotations.Length) Rotations = new Quat[o.Rotations.Length];
+            Array.Copy(o.Rotations, Rotations, o.Rotations.Length);
+            if (o.Positions == null) { Positions = null; return; }
+            Vec3[] p = o.Positions.Length == Protocol.NumJoints ? PositionStorage() : new Vec3[o.Positions.Length];
+            Array.Copy(o.Positions, p, o.Positions.Length);
+            Positions = p;
+        }
+
+        /// <summary>A copy that owns its arrays (keep this, not a reused frame).</summary>
+        public FrameMessage Clone()
+        {
+            var f = new FrameMessage();
+            f.CopyFrom(this);
+            return f;
+        }
+
+        /// <summary>From the model's convention to Unity's, in place (no allocation).</summary>
+        public void ModelToUnityInPlace()
+        {
+            for (int i = 0; i < Rotations.Length; i++) Rotations[i] = Rotations[i].MirrorX();
+            RootPosition = RootPosition.ModelToUnity();
+            if (Positions != null)
+                for (int i = 0; i < Positions.Length; i++) Positions[i] = Positions[i].ModelToUnity();
+        }
+
         /// <summary>This frame in Unity's convention, from the model's (a copy).</summary>
         public FrameMessage ModelToUnity()
         {
-            var f = (FrameMessage)MemberwiseClone();
-            f.Rotations = new Quat[Rotations.Length];
-            for (int i = 0; i < Rotations.Length; i++) f.Rotations[i] = Rotations[i].MirrorX();
-            f.RootPosition = RootPosition.ModelToUnity();
-            if (Positions != null)
-            {
-                f.Positions = new Vec3[Positions.Length];
-                for (int i = 0; i < Positions.Length; i++) f.Positions[i] = Positions[i].ModelToUnity();
-            }
+            FrameMessage f = Clone();
+            f.ModelToUnityInPlace();
             return f;
         }
     }
@@ -192,6 +234,19 @@ namespace FipBridge
         public override string Type { get { return "pong"; } }
         public long TimeUs;
         public long ServerTimeUs;
+    }
+
+    /// <summary>Not on the wire: the client's own connection state changes (connected,
+    /// reconnecting after a dead link, stopped, paused), queued with the server's events so
+    /// the main thread sees them in order.</summary>
+    public class ConnectionMessage : FipMessage
+    {
+        public override string Type { get { return "connection"; } }
+        public ConnectionState State;
+        /// <summary>Why ("" when connected): the last error, a liveness timeout, "paused".</summary>
+        public string Reason = "";
+        /// <summary>Connections opened so far (counts reconnects).</summary>
+        public long Connects;
     }
 
     // ---- client -> server ----

@@ -8,8 +8,30 @@ using System.Collections.Generic;
 
 namespace FipBridge
 {
+    /// <summary>A decoder that reuses its state: the reader, the key strings and one
+    /// FrameMessage, so decoding frames in steady state allocates nothing. The frame it
+    /// returns is overwritten by the next Decode (Clone() what you keep). Not thread-safe:
+    /// one per receive thread (FipSession keeps one).</summary>
+    public sealed class MessageDecoder
+    {
+        internal readonly ProtocolDecoder.Fields Fields;
+        /// <summary>The FrameMessage every decoded frame is written into.</summary>
+        public readonly FrameMessage Frame = new FrameMessage();
+
+        public MessageDecoder()
+        {
+            Fields = new ProtocolDecoder.Fields(new MsgPackReader()) { Keys = new KeyCache(), Reuse = Frame };
+        }
+
+        public FipMessage Decode(byte[] data, int offset, int count, int maxBytes)
+        {
+            return ProtocolDecoder.Decode(Fields, data, offset, count, maxBytes);
+        }
+    }
+
     public static partial class ProtocolDecoder
     {
+        /// <summary>A fresh message (nothing reused); see MessageDecoder for the receive path.</summary>
         public static FipMessage Decode(byte[] data)
         {
             return Decode(data, 0, data.Length, Protocol.DefaultMaxServerMessageBytes);
@@ -17,11 +39,18 @@ namespace FipBridge
 
         public static FipMessage Decode(byte[] data, int offset, int count, int maxBytes)
         {
+            return Decode(new Fields(new MsgPackReader()), data, offset, count, maxBytes);
+        }
+
+        internal static FipMessage Decode(Fields f, byte[] data, int offset, int count, int maxBytes)
+        {
             if (count > maxBytes)
                 throw new ProtocolException(Protocol.TooLarge, string.Format("message of {0} bytes exceeds the {1}-byte limit", count, maxBytes));
             long? id;
-            string type = Scan(new MsgPackReader(data, offset, count), out id);
-            var f = new Fields(new MsgPackReader(data, offset, count));
+            f.R.Reset(data, offset, count);
+            string type = Scan(f, out id);
+            f.R.Reset(data, offset, count);
+            f.Key = null;
             try
             {
                 int n = f.R.ReadMapHeader();
@@ -59,8 +88,9 @@ namespace FipBridge
 
         /// <summary>First pass over the whole message: one msgpack map, nothing after it, an
         /// integer (or nil) id and a string type. Errors here carry no id, as the server's.</summary>
-        static string Scan(MsgPackReader r, out long? id)
+        static string Scan(Fields keys, out long? id)
         {
+            MsgPackReader r = keys.R;
             id = null;
             string type = null;
             bool hasType = false, idBad = false;
@@ -69,11 +99,14 @@ namespace FipBridge
                 if (r.AtEnd) throw new ProtocolException(Protocol.BadMessage, "empty message");
                 if (r.PeekType() != MsgPackType.Map) { r.Skip(); CheckEnd(r); throw new ProtocolException(Protocol.BadMessage, "a message is a msgpack map"); }
                 int n = r.ReadMapHeader();
-                var keys = new Fields(r);
                 for (int i = 0; i < n; i++)
                 {
                     string key = keys.NextKey();
-                    if (key == "type" && r.PeekType() == MsgPackType.Str) { type = r.ReadString(); hasType = true; }
+                    if (key == "type")
+                    {
+                        if (r.PeekType() == MsgPackType.Str) { type = r.ReadString(keys.Keys); hasType = true; }
+                        else r.Skip();
+                    }
                     else if (key == "id")
                     {
                         if (r.TryReadNil()) id = null;
@@ -100,10 +133,14 @@ namespace FipBridge
 
         // ---- typed field readers: the key being read is remembered for error messages ----
 
-        sealed class Fields
+        internal sealed class Fields
         {
             public readonly MsgPackReader R;
             public string Key;
+            /// <summary>Where keys are interned (null: allocate each).</summary>
+            public KeyCache Keys;
+            /// <summary>The frame to decode into (null: a new one per frame).</summary>
+            public FrameMessage Reuse;
             public Fields(MsgPackReader r) { R = r; }
 
             /// <summary>The next key; null for non-string keys (whose value the caller skips).</summary>
@@ -111,7 +148,7 @@ namespace FipBridge
             {
                 Key = null;
                 if (R.PeekType() != MsgPackType.Str) { R.Skip(); return null; }
-                Key = R.ReadString();
+                Key = R.ReadString(Keys);
                 return Key;
             }
 
@@ -201,10 +238,10 @@ namespace FipBridge
                 return s;
             }
 
-            public Quat[] Rotations()
+            /// <summary>96 numbers into q[24], unit length.</summary>
+            public void Rotations(Quat[] q)
             {
                 if (Array() != 4 * Protocol.NumJoints) throw Bad("96 numbers (w, x, y, z per joint)");
-                var q = new Quat[Protocol.NumJoints];
                 for (int j = 0; j < q.Length; j++)
                 {
                     var raw = new Quat(Num(), Num(), Num(), Num());
@@ -213,7 +250,6 @@ namespace FipBridge
                     // The server sends unit float32 quaternions; leave those bit-exact.
                     q[j] = Math.Abs(norm - 1.0) > 1e-6 ? raw.Normalized() : raw;
                 }
-                return q;
             }
         }
 

@@ -69,7 +69,8 @@ namespace FipBridge
 
         static FipMessage Frame(Fields f, int n)
         {
-            var m = new FrameMessage();
+            FrameMessage m = f.Reuse ?? new FrameMessage();
+            m.ResetKeepingStorage();
             int seen = 0;
             for (int i = 0; i < n; i++)
             {
@@ -78,7 +79,7 @@ namespace FipBridge
                     case "performer": m.Performer = f.Int(); seen |= 1; break;
                     case "seq": m.Seq = f.Long(); seen |= 2; break;
                     case "t_us": m.TimeUs = f.Long(); break;
-                    case "rotations": m.Rotations = f.Rotations(); seen |= 4; break;
+                    case "rotations": f.Rotations(m.Rotations); seen |= 4; break;
                     case "root_position":
                         m.HasRootPosition = !f.R.TryReadNil();
                         if (m.HasRootPosition) m.RootPosition = f.Vec();
@@ -88,8 +89,9 @@ namespace FipBridge
                     case "positions":
                     {
                         if (f.Array() != 3 * Protocol.NumJoints) throw new ProtocolException(Protocol.BadMessage, "'positions' needs 72 numbers");
-                        m.Positions = new Vec3[Protocol.NumJoints];
-                        for (int j = 0; j < Protocol.NumJoints; j++) m.Positions[j] = new Vec3(f.Num(), f.Num(), f.Num());
+                        Vec3[] p = m.PositionStorage();
+                        for (int j = 0; j < Protocol.NumJoints; j++) p[j] = new Vec3(f.Num(), f.Num(), f.Num());
+                        m.Positions = p;
                         break;
                     }
                     default: f.R.Skip(); break;

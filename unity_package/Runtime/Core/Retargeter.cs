@@ -5,6 +5,14 @@
 //     bone.rotation = avatarRoot.rotation * W[j] * rest[j].
 // Plain C# over IRigTransform, so it runs in Unity (Transform adapter) and in unit tests
 // (stub transforms) alike. Rotations are in Unity's convention.
+//
+// Rigs without optional bones (no UpperChest, Chest, Neck or Shoulder): the rotations of the
+// present bones stay right, but a child of a missing joint would hang off its rig parent
+// unbent (4.9 cm off at the head when the spine bends). A single rotation of the ancestor
+// cannot fix that (a bent chain is shorter than a straight one), so the missing joint is
+// kept as a virtual joint: its rest position is placed along the rig's ancestor -> child
+// vector in the proportions of the performer's skeleton, and each frame the child is put
+// where the chain through the virtual joint, rotated by the server's pose, ends.
 using System;
 
 namespace FipBridge
@@ -28,6 +36,8 @@ namespace FipBridge
         public double SmoothingSeconds;
         /// <summary>Per SMPL joint: false leaves that bone to the Animator. Null = all on.</summary>
         public bool[] Mask;
+        /// <summary>Place the children of missing optional bones (virtual joints, see above).</summary>
+        public bool PlaceChildrenOfMissingBones = true;
     }
 
     public class Retargeter
@@ -39,6 +49,12 @@ namespace FipBridge
         readonly Quat[] _world = new Quat[N];
         readonly Quat[] _mirrored = new Quat[N];
         readonly Quat[] _smoothed = new Quat[N];
+        readonly Vec3[] _restPos = new Vec3[N];      // rest positions in the root's frame (virtual ones for missing joints)
+        readonly int[] _ancestor = new int[N];       // nearest present ancestor, -1 if none
+        readonly bool[] _placed = new bool[N];       // present, with a missing SMPL parent
+        readonly Vec3[] _posed = new Vec3[N];        // this frame's world positions along virtual chains
+        Vec3[] _virtualFrom;                          // the offsets the virtual joints were made from
+        bool _virtualReady;
         bool _hasSmoothed;
         Vec3 _smoothedRoot;
         double _avatarHips;
@@ -51,7 +67,56 @@ namespace FipBridge
             if (bones == null || bones.Length != N) throw new ArgumentException("bones needs 24 entries (null where missing)");
             _root = root;
             _bones = (IRigTransform[])bones.Clone();
+            for (int j = 0; j < N; j++)
+            {
+                int a = Protocol.Parents[j];
+                while (a >= 0 && _bones[a] == null) a = Protocol.Parents[a];
+                _ancestor[j] = a;
+                int p = Protocol.Parents[j];
+                _placed[j] = _bones[j] != null && p >= 0 && _bones[p] == null && a >= 0;
+            }
         }
+
+        /// <summary>How many of the 22 Humanoid joints have a bone.</summary>
+        public int BoneCount
+        {
+            get { int n = 0; foreach (var b in _bones) if (b != null) n++; return n; }
+        }
+
+        /// <summary>Joints whose bone is missing but whose children are placed through a
+        /// virtual joint (the optional Humanoid bones the rig lacks).</summary>
+        public bool IsVirtual(int joint) { return _bones[joint] == null && HasPlacedDescendant(joint); }
+
+        bool HasPlacedDescendant(int joint)
+        {
+            for (int k = joint + 1; k < N; k++)
+                if (_placed[k] && IsAncestor(joint, k)) return true;
+            return false;
+        }
+
+        static bool IsAncestor(int a, int k)
+        {
+            for (int p = Protocol.Parents[k]; p >= 0; p = Protocol.Parents[p]) if (p == a) return true;
+            return false;
+        }
+
+        /// <summary>A one-line warning about the bones found, or null when the rig is usable:
+        /// none found (Optimize Game Objects strips them), or required Humanoid bones absent.</summary>
+        public static string RigWarning(bool[] present)
+        {
+            int found = 0;
+            for (int j = 0; j < present.Length; j++) if (present[j]) found++;
+            if (found == 0)
+                return "no bones found: the model exposes no bone transforms (untick Rig > Optimize Game Objects in its import settings, or expose the bones)";
+            var missing = new System.Text.StringBuilder();
+            foreach (int j in RequiredJoints)
+                if (!present[j]) missing.Append(missing.Length > 0 ? ", " : "").Append(Protocol.HumanoidBones[j]);
+            return missing.Length > 0 ? "required Humanoid bones not found: " + missing + " (are they exposed?)" : null;
+        }
+
+        /// <summary>The joints Unity's Humanoid requires (all but Chest, UpperChest, Neck,
+        /// Shoulders, Toes and the hand ends).</summary>
+        public static readonly int[] RequiredJoints = { 0, 1, 2, 3, 4, 5, 7, 8, 15, 16, 17, 18, 19, 20, 21 };
 
         public bool HasRest { get; private set; }
         /// <summary>Hips above the avatar's root (its feet) in T-pose, world units: the
@@ -67,8 +132,49 @@ namespace FipBridge
             for (int j = 0; j < N; j++)
                 _rest[j] = _bones[j] == null ? Quat.Identity : (inv * _bones[j].Rotation).Normalized();
             _avatarHips = _bones[0] == null ? 0 : (inv * (_bones[0].Position - _root.Position)).Y;
+            for (int j = 0; j < N; j++)
+                if (_bones[j] != null) _restPos[j] = inv * (_bones[j].Position - _root.Position);
+            _virtualReady = false;
             _hasSmoothed = false;
             HasRest = true;
+        }
+
+        /// <summary>Rest positions of the missing joints (root frame): each chain from a present
+        /// ancestor A to a present descendant D through missing joints follows the performer's
+        /// offsets (Unity convention), scaled to the rig's |A -> D|; without offsets the
+        /// virtual joints sit at A. The last segment ends exactly at D's rest position, so the
+        /// rest pose reproduces itself.</summary>
+        void MakeVirtualJoints(Vec3[] offsets)
+        {
+            bool useOffsets = offsets != null && offsets.Length == N;
+            for (int j = 0; j < N; j++)
+            {
+                if (_bones[j] != null) continue;
+                int a = _ancestor[j];
+                if (a < 0) { _restPos[j] = Vec3.Zero; continue; }
+                int p = Protocol.Parents[j];
+                double scale = 0;
+                int d = PlacedDescendantThrough(j);
+                if (useOffsets && d >= 0)
+                {
+                    Vec3 chain = Vec3.Zero;
+                    for (int k = d; k != a; k = Protocol.Parents[k]) chain = chain + offsets[k];
+                    double len = chain.Length;
+                    if (len > 1e-6) scale = (_restPos[d] - _restPos[a]).Length / len;
+                }
+                _restPos[j] = _restPos[p] + (useOffsets ? offsets[j] * scale : Vec3.Zero);
+            }
+            _virtualFrom = offsets;
+            _virtualReady = true;
+        }
+
+        /// <summary>The first present descendant of a missing joint whose path up to the joint's
+        /// present ancestor has only missing joints; -1 if none.</summary>
+        int PlacedDescendantThrough(int joint)
+        {
+            for (int k = joint + 1; k < N; k++)
+                if (_placed[k] && _ancestor[k] == _ancestor[joint] && (IsAncestor(joint, k))) return k;
+            return -1;
         }
 
         /// <summary>The captured rest rotation of a joint's bone relative to the root.</summary>
@@ -108,10 +214,21 @@ namespace FipBridge
 
         /// <summary>Pose the rig. local: 24 SMPL local rotations (Unity convention); root: the
         /// pelvis position in metres when hasRoot; dt: seconds since the last call (smoothing);
-        /// performerHips: PerformerHipsHeight of the performer's rest offsets (0 if unknown).</summary>
+        /// restOffsets: the performer's 24 rest offsets, Unity convention (FipSession.RestOffsets;
+        /// null if unknown): the root scale and the virtual joints of missing bones use them.</summary>
+        public void Apply(Quat[] local, bool hasRoot, Vec3 root, RetargetOptions o, double dt, Vec3[] restOffsets)
+        {
+            if (!HasRest) CaptureRest();
+            if (!_virtualReady || !ReferenceEquals(_virtualFrom, restOffsets)) MakeVirtualJoints(restOffsets);
+            Apply(local, hasRoot, root, o, dt, PerformerHipsHeight(restOffsets));
+        }
+
+        /// <summary>As above with only the performer's hips height (PerformerHipsHeight; 0 if
+        /// unknown); virtual joints then follow the offsets last given (none: at their ancestor).</summary>
         public void Apply(Quat[] local, bool hasRoot, Vec3 root, RetargetOptions o, double dt, double performerHips)
         {
             if (!HasRest) CaptureRest();
+            if (!_virtualReady) MakeVirtualJoints(null);
             LocalToWorld(local, _world);
             if (o.Mirror)
             {
@@ -134,6 +251,28 @@ namespace FipBridge
 
             if (o.RootMotion && hasRoot && _bones[0] != null && (o.Mask == null || o.Mask.Length == 0 || o.Mask[0]))
                 _bones[0].Position = _root.Position + rootRot * (_smoothedRoot * RootScale(o, performerHips));
+
+            if (o.PlaceChildrenOfMissingBones) PlaceChildrenOfMissing(rootRot, o.Mask);
+        }
+
+        /// <summary>Children of missing joints go where the chain through the virtual joints
+        /// ends: from the present ancestor's actual position, each segment's rest vector turned
+        /// by its parent's world rotation.</summary>
+        void PlaceChildrenOfMissing(Quat rootRot, bool[] mask)
+        {
+            for (int j = 1; j < N; j++)   // parents first, so placed ancestors are placed already
+            {
+                int p = Protocol.Parents[j];
+                if (_ancestor[j] < 0) continue;
+                if (_bones[j] == null)
+                {
+                    Vec3 from = _bones[p] != null ? _bones[p].Position : _posed[p];
+                    _posed[j] = from + rootRot * (_smoothed[p] * (_restPos[j] - _restPos[p]));
+                    continue;
+                }
+                if (!_placed[j] || (mask != null && j < mask.Length && !mask[j])) continue;
+                _bones[j].Position = _posed[p] + rootRot * (_smoothed[p] * (_restPos[j] - _restPos[p]));
+            }
         }
 
         /// <summary>The world rotation Apply gives a bone, without smoothing (for checks).</summary>

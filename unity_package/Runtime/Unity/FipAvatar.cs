@@ -3,6 +3,10 @@
 // Animator) samples the performer's interpolated pose and applies rest-corrected world
 // rotations through the Core Retargeter: bone.rotation = avatarRoot * worldSMPL * rest.
 // One component per performer; several avatars may follow the same one.
+// Execution order: LateUpdate at ExecutionOrder (-1000), i.e. after the Animator and before
+// scripts at the default order 0 and VRM's own LateUpdate work (VRM 0.x VRMSpringBone at the
+// default order; VRM 1.0 Vrm10Instance at 11000, its FastSpringBoneService at 11010), so
+// spring bones, constraints and IK see this frame's pose, never last frame's.
 using System;
 using UnityEngine;
 
@@ -18,8 +22,11 @@ namespace FipBridge.Unity
 
     [AddComponentMenu("FIP Bridge/FIP Avatar")]
     [RequireComponent(typeof(Animator))]
+    [DefaultExecutionOrder(ExecutionOrder)]
     public class FipAvatar : MonoBehaviour
     {
+        public const int ExecutionOrder = -1000;
+
         [Tooltip("Leave empty to use the scene's first FipConnection.")]
         public FipConnection connection;
         [Tooltip("The performer this avatar follows (0 for the first).")]
@@ -32,13 +39,16 @@ namespace FipBridge.Unity
         public float rootScale = 0f;
         [Tooltip("Extra smoothing time constant in seconds (0 = none; the interpolation already smooths jitter).")]
         [Range(0f, 0.5f)] public float smoothingSeconds = 0f;
+        [Tooltip("Smooth with unscaled time, so the avatar keeps following the performer while Time.timeScale is 0 (a paused game).")]
+        public bool useUnscaledTime = true;
         [Tooltip("Swap left and right: the avatar moves like a mirror image.")]
         public bool mirror = false;
         [Tooltip("Per SMPL joint (pelvis, L_hip, ...): unticked bones are left to the Animator.")]
         public bool[] boneMask = DefaultMask();
 
         Animator _animator;
-        Retargeter _retargeter;
+        Retargeter _retargeter;             // a plain object: null again after a domain reload
+        [NonSerialized] bool _setupTried;   // so LateUpdate sets up again after one
         readonly Quat[] _local = new Quat[Protocol.NumJoints];
         readonly RetargetOptions _options = new RetargetOptions();
 
@@ -71,6 +81,7 @@ namespace FipBridge.Unity
         /// <summary>Find the bones and capture the rest pose; call again after changing the rig.</summary>
         public bool Setup()
         {
+            _setupTried = true;
             _animator = GetComponent<Animator>();
             if (_animator == null || !_animator.isHuman)
             {
@@ -80,10 +91,19 @@ namespace FipBridge.Unity
             }
             var map = BoneMap();
             var bones = new IRigTransform[Protocol.NumJoints];
+            var present = new bool[Protocol.NumJoints];
             for (int j = 0; j < bones.Length; j++)
             {
                 Transform t = map[j].HasValue ? _animator.GetBoneTransform(map[j].Value) : null;
                 bones[j] = t == null ? null : new UnityRigTransform(t);
+                present[j] = t != null;
+            }
+            string warning = Retargeter.RigWarning(present);
+            if (warning != null) Debug.LogWarning("FIP Bridge: " + name + ": " + warning + ".", this);
+            if (Array.IndexOf(present, true) < 0)
+            {
+                enabled = false;
+                return false;
             }
             _retargeter = new Retargeter(new UnityRigTransform(transform), bones);
             CaptureRestPose();
@@ -104,8 +124,13 @@ namespace FipBridge.Unity
         void LateUpdate()
         {
             Receiving = false;
+            if (_retargeter == null)
+            {
+                // Start does not run again after "Recompile and Continue Playing".
+                if (_setupTried || !Setup()) return;
+            }
             FipConnection c = Connection;
-            if (_retargeter == null || c == null || c.Session == null) return;
+            if (c == null || c.Session == null) return;
             FipSession session = c.Session;
             Vec3 root; bool hasRoot; FrameMessage newest;
             if (!session.Buffer(performerId).Sample(FipClient.Now, _local, out root, out hasRoot, out newest)) return;
@@ -118,8 +143,8 @@ namespace FipBridge.Unity
             _options.RootScale = rootScale;
             _options.SmoothingSeconds = smoothingSeconds;
             _options.Mask = boneMask;
-            double performerHips = Retargeter.PerformerHipsHeight(session.RestOffsets(performerId));
-            _retargeter.Apply(_local, hasRoot, root, _options, Time.deltaTime, performerHips);
+            double dt = useUnscaledTime ? Time.unscaledDeltaTime : Time.deltaTime;
+            _retargeter.Apply(_local, hasRoot, root, _options, dt, session.RestOffsets(performerId));
         }
 
         // Convenience for UI buttons: commands for this avatar's performer.

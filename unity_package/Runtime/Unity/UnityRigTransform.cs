@@ -13,6 +13,21 @@ namespace FipBridge.Unity
         public static Vec3 ToCore(Vector3 v) { return new Vec3(v.x, v.y, v.z); }
     }
 
+    /// <summary>APIs that changed across Unity versions, in one place.</summary>
+    public static class FipUnityCompat
+    {
+        /// <summary>The first loaded object of type T, or null. Unity 2023.1+ (Unity 6) made
+        /// FindObjectOfType obsolete in favour of FindFirstObjectByType.</summary>
+        public static T FindFirst<T>() where T : UnityEngine.Object
+        {
+#if UNITY_2023_1_OR_NEWER
+            return UnityEngine.Object.FindFirstObjectByType<T>();
+#else
+            return UnityEngine.Object.FindObjectOfType<T>();
+#endif
+        }
+    }
+
     /// <summary>A Transform seen by the Core Retargeter (world rotation and position).</summary>
     public class UnityRigTransform : IRigTransform
     {

@@ -1,8 +1,11 @@
 // Live tests against the real Python server on 127.0.0.1, which .ci/unity-tests.sh starts
 // (fip-bridge demo) and stops by pid, with record_frames.py recording the same stream from
-// Python. Ignored when FIP_LIVE_URL is unset (the server is not available).
+// Python. Ignored when FIP_LIVE_URL is unset (the server is not available). The liveness
+// test freezes a second server of its own (FIP_LIVE_STOP_URL / FIP_LIVE_STOP_PID) with
+// SIGSTOP, so the first one's recording is never disturbed.
 using System;
 using System.Collections.Generic;
+using System.Diagnostics;
 using System.IO;
 using System.Threading;
 using NUnit.Framework;
@@ -68,7 +71,7 @@ namespace FipBridge.Tests
             long modelFrom = long.MaxValue;   // seq from which frames came in the model convention
             using (var client = new FipClient(url))
             {
-                client.Session.FrameReceived += f => { lock (frames) frames.Add(f); };
+                client.Session.FrameReceived += f => { lock (frames) frames.Add(f.Clone()); };   // the frame object is reused
                 client.Subscribe(null, Protocol.Unity, status: true);
                 client.Start();
                 var events = new Events(client.Session);
@@ -190,6 +193,143 @@ namespace FipBridge.Tests
                 client.Start();
                 WaitFor(() => client.Socket.Connects >= 3 && client.Socket.OversizedMessages >= 2, 60, "three connections");
                 StringAssert.Contains("larger than 1024", client.Socket.LastError);
+            }
+        }
+    
+        [Test]
+        public void DecodingLiveFramesAllocatesNothing()
+        {
+            // The receive thread itself, on the real server's bytes: the socket's handler runs
+            // the session's decode, and the runtime counts what that thread allocated.
+            string url = Url();
+            var session = new FipSession();
+            long measured = 0, bytes = 0, seen = 0;
+            using (var socket = new FipWebSocketClient(url))
+            {
+                socket.MessageReceived += (data, count) =>
+                {
+                    long before = GC.GetAllocatedBytesForCurrentThread();
+                    FipMessage m = session.Receive(data, count, FipClient.Now);
+                    long after = GC.GetAllocatedBytesForCurrentThread();
+                    if (!(m is FrameMessage)) return;
+                    if (Interlocked.Increment(ref seen) <= 120) return;   // warm-up: buffers fill, JIT
+                    Interlocked.Add(ref bytes, after - before);
+                    Interlocked.Increment(ref measured);
+                };
+                socket.Start();
+                WaitFor(() => Interlocked.Read(ref measured) >= 300, 60, "300 measured frames");
+                socket.Stop();
+            }
+            double perFrame = Interlocked.Read(ref bytes) / (double)Interlocked.Read(ref measured);
+            Console.WriteLine("alloc: live server frames decoded on the receive thread: {0:F2} B per frame over {1} frames", perFrame, measured);
+            Assert.That(session.DecodeErrors, Is.EqualTo(0), session.LastDecodeError);
+            Assert.That(perFrame, Is.LessThan(AllocationTests.MaxBytesPerFrame));
+        }
+
+        [Test]
+        public void PositionsCanBeSubscribed()
+        {
+            // subscribe {positions: true}: the server's world joint positions come with each
+            // frame; they are forward kinematics on the performer's skeleton, so each bone keeps
+            // its rest length, and the pelvis is the root position.
+            string url = Url();
+            FrameMessage got = null;
+            using (var client = new FipClient(url))
+            {
+                client.Session.FrameReceived += f => { if (f.Positions != null) lock (this) got = f.Clone(); };
+                client.Subscribe(null, Protocol.Unity, false, positions: true);
+                client.Start();
+                WaitFor(() => { lock (this) return got != null; }, 60, "a frame with positions");
+                Vec3[] rest = client.Session.RestOffsets(got.Performer);
+                Assert.That(rest, Is.Not.Null);
+                for (int j = 1; j < 24; j++)
+                {
+                    double bone = (got.Positions[j] - got.Positions[Protocol.Parents[j]]).Length;
+                    Assert.That(bone, Is.EqualTo(rest[j].Length).Within(1e-3), Protocol.JointNames[j]);
+                }
+                if (got.HasRootPosition) Assert.That((got.Positions[0] - got.RootPosition).Length, Is.LessThan(1e-5));
+                client.Stop();
+            }
+        }
+
+        [Test]
+        public void PauseClosesTheLinkAndResumeReconnects()
+        {
+            string url = Url();
+            long frames = 0;
+            using (var client = new FipClient(url))
+            {
+                client.Session.FrameReceived += f => Interlocked.Increment(ref frames);
+                client.Start();
+                WaitFor(() => Interlocked.Read(ref frames) >= 10, 60, "frames");
+                client.Pause();
+                Assert.That(client.State, Is.EqualTo(ConnectionState.Stopped));
+                Assert.That(client.Paused, Is.True);
+                long atPause = Interlocked.Read(ref frames);
+                Thread.Sleep(300);
+                Assert.That(Interlocked.Read(ref frames), Is.LessThanOrEqualTo(atPause + 2), "frames kept coming while paused");
+                client.Resume();
+                WaitFor(() => client.Socket.Connects >= 2 && Interlocked.Read(ref frames) > atPause + 10, 30, "frames after resume");
+                var events = client.Session.DrainEvents();
+                Assert.That(events.Exists(e => e is ConnectionMessage && ((ConnectionMessage)e).State == ConnectionState.Stopped && ((ConnectionMessage)e).Reason == "paused"), Is.True);
+                Assert.That(events.FindAll(e => e is ConnectionMessage && ((ConnectionMessage)e).State == ConnectionState.Connected).Count, Is.EqualTo(2));
+                client.Stop();
+            }
+        }
+
+        static void Signal(string pid, string signal)
+        {
+            using (Process p = Process.Start(new ProcessStartInfo("kill", "-" + signal + " " + pid) { UseShellExecute = false }))
+                p.WaitForExit();
+        }
+
+        [Test]
+        public void AFrozenServerIsNoticedWithinTheDeadlineAndTheClientRecovers()
+        {
+            // SIGSTOP freezes the server with its sockets open: TCP stays up, nothing arrives.
+            // The watchdog must drop the link within LivenessTimeoutSeconds (plus its 0.1 s tick
+            // and scheduling slack), and after SIGCONT the client must reconnect by itself.
+            string url = Environment.GetEnvironmentVariable("FIP_LIVE_STOP_URL");
+            string pid = Environment.GetEnvironmentVariable("FIP_LIVE_STOP_PID");
+            if (string.IsNullOrEmpty(url) || string.IsNullOrEmpty(pid)) Assert.Ignore("FIP_LIVE_STOP_URL / FIP_LIVE_STOP_PID not set (run .ci/unity-tests.sh)");
+            long frames = 0;
+            using (var client = new FipClient(url))
+            {
+                double deadline = client.Socket.LivenessTimeoutSeconds;
+                Assert.That(deadline, Is.InRange(2.0, 5.0), "the default deadline: a few seconds");
+                client.Session.FrameReceived += f => Interlocked.Increment(ref frames);
+                client.Start();
+                WaitFor(() => Interlocked.Read(ref frames) >= 30, 60, "30 frames");
+                var clock = Stopwatch.StartNew();
+                double noticed, recovered;
+                try
+                {
+                    Signal(pid, "STOP");
+                    WaitFor(() => client.State != ConnectionState.Connected, deadline + 3, "the client to notice the frozen server");
+                    noticed = clock.Elapsed.TotalSeconds;
+                    Assert.That(client.Socket.LivenessTimeouts, Is.EqualTo(1));
+                    StringAssert.Contains("no message from the server", client.Socket.LastError);
+                    Thread.Sleep(1000);
+                    Assert.That(client.State, Is.Not.EqualTo(ConnectionState.Connected), "connected to a frozen server?");
+                }
+                finally
+                {
+                    Signal(pid, "CONT");
+                }
+                clock.Restart();
+                long atResume = Interlocked.Read(ref frames);
+                WaitFor(() => client.Socket.Connects >= 2 && Interlocked.Read(ref frames) >= atResume + 30, 30, "frames after SIGCONT");
+                recovered = clock.Elapsed.TotalSeconds;
+                Console.WriteLine("liveness: frozen server noticed after {0:F2} s (deadline {1} s); streaming again {2:F2} s after SIGCONT", noticed, deadline, recovered);
+                Assert.That(noticed, Is.LessThanOrEqualTo(deadline + 1.0), "noticed too late");
+                Assert.That(noticed, Is.GreaterThanOrEqualTo(deadline - 0.5), "dropped before the deadline");
+
+                var events = client.Session.DrainEvents();
+                var states = events.FindAll(e => e is ConnectionMessage).ConvertAll(e => (ConnectionMessage)e);
+                Assert.That(states.Exists(c => c.State == ConnectionState.WaitingToReconnect && c.Reason.Contains("no message from the server")), Is.True, "a reconnect event with the reason");
+                Assert.That(states[states.Count - 1].State, Is.EqualTo(ConnectionState.Connected));
+                Assert.That(client.Session.DecodeErrors, Is.EqualTo(0), client.Session.LastDecodeError);
+                client.Stop();
             }
         }
     }

@@ -1,6 +1,9 @@
 // Minimal hand-written stand-ins for the UnityEngine members this package uses, so
 // Runtime/Unity and the sample compile here without Unity (CI: .ci/unity-tests.sh). Only
-// signatures matter; nothing here runs. Keep it to what the package calls.
+// signatures matter; little here runs (Debug records what is logged, for the Unity-layer
+// tests in Tests~/Unity). Keep it to what the package calls.
+// Compiled a second time with UNITY_2023_1_OR_NEWER (Unity 6's API), where FindObjectOfType
+// is an obsolete error as there, so any use of it breaks the build; and with UNITY_WEBGL.
 using System;
 
 namespace UnityEngine
@@ -8,7 +11,11 @@ namespace UnityEngine
     public class Object
     {
         public string name { get; set; }
+#if UNITY_2023_1_OR_NEWER
+        [Obsolete("Object.FindObjectOfType has been deprecated. Use Object.FindFirstObjectByType instead or if finding any instance is acceptable the faster Object.FindAnyObjectByType", true)]
+#endif
         public static T FindObjectOfType<T>() where T : Object { return null; }
+        public static T FindFirstObjectByType<T>() where T : Object { return null; }
     }
 
     public class Component : Object
@@ -88,14 +95,22 @@ namespace UnityEngine
         public Rect(float x, float y, float width, float height) { }
     }
 
-    public static class Time { public static float deltaTime { get { return 0f; } } }
+    public static class Time
+    {
+        public static float deltaTime { get { return 0f; } }
+        public static float unscaledDeltaTime { get { return 0f; } }
+    }
     public static class Application { public static bool isPlaying { get { return false; } } }
 
     public static class Debug
     {
-        public static void Log(object message, Object context) { }
-        public static void LogWarning(object message, Object context) { }
-        public static void LogError(object message, Object context) { }
+        /// <summary>Not Unity API: what was logged ("Log: ...", "Warning: ...", "Error: ..."),
+        /// so the Unity-layer tests can check the package's messages.</summary>
+        public static readonly System.Collections.Generic.List<string> Logged = new System.Collections.Generic.List<string>();
+        static void Add(string kind, object message) { lock (Logged) Logged.Add(kind + ": " + message); }
+        public static void Log(object message, Object context) { Add("Log", message); }
+        public static void LogWarning(object message, Object context) { Add("Warning", message); }
+        public static void LogError(object message, Object context) { Add("Error", message); }
     }
 
     public class GUIStyle { }
@@ -124,6 +139,13 @@ namespace UnityEngine
 
     [AttributeUsage(AttributeTargets.Class)]
     public sealed class DisallowMultipleComponent : Attribute { }
+
+    [AttributeUsage(AttributeTargets.Class)]
+    public sealed class DefaultExecutionOrder : Attribute
+    {
+        public DefaultExecutionOrder(int order) { this.order = order; }
+        public int order { get; private set; }
+    }
 
     [AttributeUsage(AttributeTargets.Class, AllowMultiple = true)]
     public sealed class RequireComponent : Attribute { public RequireComponent(Type requiredComponent) { } }

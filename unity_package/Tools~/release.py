@@ -1,0 +1,163 @@
+#!/usr/bin/env python3
+"""The Unity package's release step: one place sets where the package lives, this script
+makes every install line agree with it and creates the tag those lines name.
+
+The one place: ``repository.url`` in ``unity_package/package.json`` (with ``version``). The
+project has no public remote yet, so that URL is where it is to be published, not a promise
+that it is reachable today; whoever publishes elsewhere changes it there and runs ``sync``.
+The tag is ``unity-vX.Y.Z`` (prefixed: the repository also releases a Python package with its
+own version numbers), and the install line is ``<url>?path=unity_package#unity-vX.Y.Z``.
+
+    python3 unity_package/Tools~/release.py check        # docs, CHANGELOG, package.json agree (CI)
+    python3 unity_package/Tools~/release.py sync         # rewrite the docs' install lines and URLs
+    python3 unity_package/Tools~/release.py tag [--push] # check, then tag HEAD (annotated)
+
+``tag`` refuses while unity_package/ has uncommitted changes, when the CHANGELOG has no dated
+entry for the version, or when the tag already names another commit (bump the version);
+tagging the same commit twice is a no-op. ``--push`` pushes the tag to the first remote, or
+says that none is configured.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parents[1]
+ROOT = PKG.parent
+NAME = "com.fipbridge.unity"
+# An install line: a git URL (or the old placeholder) with ?path=unity_package and a revision.
+INSTALL = re.compile(r"(?:https?|ssh|git|file)://[^\s`\"'<>()]+?\.git\?path=unity_package(?:#[\w.\-/]+)?"
+                     r"|https://github\.com/<owner>/<repo>\.git\?path=unity_package(?:#[\w.\-/]+)?")
+
+
+def manifest() -> dict:
+    return json.loads((PKG / "package.json").read_text())
+
+
+def tag_of(version: str) -> str:
+    return f"unity-v{version}"
+
+
+def expected(m: dict) -> dict[str, str]:
+    url = m.get("repository", {}).get("url", "")
+    web = url[:-4] if url.endswith(".git") else url
+    tag = tag_of(m["version"])
+    return {
+        "install": f"{url}?path=unity_package#{tag}",
+        "documentationUrl": f"{web}/blob/{tag}/unity_package/Documentation~/index.md",
+        "changelogUrl": f"{web}/blob/{tag}/unity_package/CHANGELOG.md",
+        "tag": tag,
+    }
+
+
+def docs() -> list[Path]:
+    out = [PKG / "README.md", PKG / "CHANGELOG.md", *sorted((PKG / "Documentation~").glob("*.md"))]
+    out += sorted((PKG / "Samples~").rglob("*.md"))
+    if (ROOT / "README.md").exists():
+        out.append(ROOT / "README.md")
+    return [p for p in out if p.exists()]
+
+
+def changelog_entry(version: str) -> str | None:
+    text = (PKG / "CHANGELOG.md").read_text()
+    m = re.search(rf"^## \[{re.escape(version)}\] - \d{{4}}-\d{{2}}-\d{{2}}\n(.*?)(?=^## \[|\Z)", text, re.M | re.S)
+    return m.group(1).strip() if m else None
+
+
+def check() -> list[str]:
+    m = manifest()
+    errors = []
+    url = m.get("repository", {}).get("url", "")
+    if m.get("repository", {}).get("type") != "git" or not re.fullmatch(r"https://[\w.\-]+/[\w.\-]+/[\w.\-]+\.git", url):
+        errors.append(f"package.json: repository must be {{type: git, url: https://HOST/OWNER/REPO.git}}, not {url!r}")
+    want = expected(m)
+    for key in ("documentationUrl", "changelogUrl"):
+        if m.get(key) != want[key]:
+            errors.append(f"package.json: {key} is {m.get(key)!r}, want {want[key]!r} (run release.py sync)")
+    if changelog_entry(m["version"]) is None:
+        errors.append(f"CHANGELOG.md: no dated entry '## [{m['version']}] - YYYY-MM-DD'")
+    seen = 0
+    for path in docs():
+        text = path.read_text()
+        if "<owner>" in text or "<repo>" in text:
+            errors.append(f"{path.relative_to(ROOT)}: placeholder <owner>/<repo> left")
+        for hit in INSTALL.findall(text):
+            seen += 1
+            if hit != want["install"]:
+                errors.append(f"{path.relative_to(ROOT)}: install line {hit} != {want['install']} (run release.py sync)")
+    if seen == 0:
+        errors.append("no install line (URL?path=unity_package#TAG) in the package's docs")
+    return errors
+
+
+def sync() -> None:
+    m = manifest()
+    want = expected(m)
+    m["documentationUrl"], m["changelogUrl"] = want["documentationUrl"], want["changelogUrl"]
+    (PKG / "package.json").write_text(json.dumps(m, indent=2) + "\n")
+    for path in docs():
+        text = path.read_text()
+        new = INSTALL.sub(want["install"], text)
+        if new != text:
+            path.write_text(new)
+            print(f"updated {path.relative_to(ROOT)}")
+
+
+def git(*args: str, check_rc: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=check_rc)
+
+
+def tag(push: bool) -> int:
+    errors = check()
+    if errors:
+        print("\n".join(errors), file=sys.stderr)
+        return 1
+    dirty = git("status", "--porcelain", "--", str(PKG)).stdout.strip()
+    if dirty:
+        print("release: unity_package/ has uncommitted changes; commit them first:\n" + dirty, file=sys.stderr)
+        return 1
+    m = manifest()
+    name = tag_of(m["version"])
+    head = git("rev-parse", "HEAD").stdout.strip()
+    existing = git("rev-parse", "-q", "--verify", f"refs/tags/{name}^{{commit}}", check_rc=False).stdout.strip()
+    if existing and existing != head:
+        print(f"release: tag {name} already names {existing[:12]}, not HEAD {head[:12]}: bump the version", file=sys.stderr)
+        return 1
+    if existing:
+        print(f"release: {name} already tags HEAD {head[:12]}")
+    else:
+        body = changelog_entry(m["version"]) or ""
+        git("tag", "-a", name, "--cleanup=verbatim", "-m", f"{NAME} {m['version']}\n\n{body}\n")   # verbatim: keep the ### headings
+        print(f"release: tagged {head[:12]} as {name}")
+    print(f"install: {expected(m)['install']}")
+    remotes = git("remote").stdout.split()
+    if push and remotes:
+        git("push", remotes[0], name)
+        print(f"release: pushed {name} to {remotes[0]}")
+    elif push or not remotes:
+        print(f"release: no git remote configured; once {m['repository']['url']} exists: git push origin {name}")
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    cmd = argv[0] if argv else "check"
+    if cmd == "check":
+        errors = check()
+        for e in errors:
+            print("release:", e, file=sys.stderr)
+        return 1 if errors else 0
+    if cmd == "sync":
+        sync()
+        return main(["check"])
+    if cmd == "tag":
+        return tag("--push" in argv[1:])
+    print(__doc__, file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
