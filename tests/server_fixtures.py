@@ -19,7 +19,7 @@ from fip_bridge.outputs import protocol as proto
 from fip_bridge.server.app import Server
 from fip_bridge.server.app import load_stream as _load_stream
 from fip_bridge.server.config import ServerConfig
-from fip_bridge.server.recording import offline_engine, run_offline
+from fip_bridge.server.offline import offline_engine, run_offline
 from live_fixtures import Socat, needs_socat, until
 
 torch.set_num_threads(1)

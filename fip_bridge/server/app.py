@@ -6,7 +6,7 @@ One thread: the frame is stepped inline, in the callback of the sample that comp
 convention) and queued to every client, before the loop reads anything else. A hop to a
 worker thread measured slower on two cores (issue 13: the wake-up and the GIL hand-back
 cost more than the step blocks the loop), and inline the engine never sees two threads,
-so a recording replays exactly (``recording.run_offline``). ``engine.profile`` times each
+so a recording replays exactly (``offline.run_offline``). ``engine.profile`` times each
 stage; with ``FIP_BRIDGE_PROFILE=FILE`` the server writes it there every second
 (``bench server`` reads it).
 

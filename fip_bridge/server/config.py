@@ -157,7 +157,7 @@ def _endpoint(d: dict, kind: str, k: int) -> dict:
         raise ConfigError(f"{where}: expected a table with a string `type`")
     from ..outputs.registry import check_output
     from ..sensors.registry import check_input
-    from .wiring import input_spec
+    from .replay import input_spec
     try:
         out = check_input(d, input_spec(d["type"])) if "input" in kind else check_output(d)
     except (KeyError, ValueError) as e:

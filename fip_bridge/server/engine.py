@@ -17,7 +17,7 @@ one numpy operation for all of them (no per-joint or per-site Python):
 
 No sockets or threads; every call takes ``now`` (seconds, the server's monotonic clock), and
 the same calls with the same arguments give the same poses bit for bit, which is what lets
-a recording be re-run offline (``recording.run_offline``). Stage wall times go to
+a recording be re-run offline (``offline.run_offline``). Stage wall times go to
 ``self.profile`` only. ``due(now)`` / ``wakeup()`` pace the steps: a frame is stepped as
 soon as every streaming site of every active performer has a new sample (so latency is not
 a tick's phase), held to the model rate, or at the deadline with whatever is there.

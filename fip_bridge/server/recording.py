@@ -35,7 +35,7 @@ import numpy as np
 
 from ..body import rotations as R
 from ..body.joints import JOINT_NAMES, PARENTS
-from ..outputs.protocol import ProtocolError, decode_client, encode_client
+from ..outputs.protocol import encode_client
 from ..sensors.sample import SensorSample
 
 MAGIC = b"FIPREC\r\n"
@@ -184,42 +184,6 @@ def engine_header(engine, cfg) -> dict:
         "calibrations": {str(p.cfg.id): p.calibration.to_json()
                          for p in engine.performers if p.calibration is not None},
     }
-
-
-def offline_engine(path: str | Path, stream):
-    """The engine a recording's server ran, rebuilt from its header (for ``run_offline``)."""
-    from ..sensors.calibration import Calibration
-    from .config import PerformerConfig, check_measurements
-    from .engine import Engine
-    h = read_header(path)
-    try:
-        perfs = [PerformerConfig(int(p["id"]), str(p["name"]), check_measurements(p["body"]),
-                                 {(str(i), str(d)): int(s) for i, d, s in p["sites"]})
-                 for p in h["performers"]]
-        cals = {int(k): Calibration.from_json(v) for k, v in h.get("calibrations", {}).items()}
-        return Engine(perfs, stream, float(h["fps"]), float(h["stale_after"]),
-                      bool(h["translation"]), cals)
-    except (KeyError, TypeError, ValueError) as e:
-        raise RecordingError(f"{path}: the header cannot rebuild its engine ({e})") from None
-
-
-def run_offline(path: str | Path, engine) -> list:
-    """Feed a recording's samples, commands and ticks to ``engine`` in their recorded
-    order and times: the poses the live server made, again (bit for bit)."""
-    from .engine import EngineError
-    poses = []
-    for rec in iter_records(path):
-        k = rec["k"]
-        if k == "s":
-            engine.ingest(record_samples(rec), rec["t"])
-        elif k == "c":
-            try:  # refused live too (and answered with an error): same state either way
-                engine.command(decode_client(rec["cmd"]), rec["t"])
-            except (ProtocolError, EngineError):
-                pass
-        elif k == "tick":
-            poses.extend(engine.step(rec["t"]))
-    return poses
 
 
 def recorded_poses(path: str | Path) -> list[dict]:

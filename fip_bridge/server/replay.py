@@ -5,8 +5,8 @@ at the recorded rate as if the sensors were live.
   arrival time relative to the first, exactly as recorded (same floats, same input and
   device names unless ``rename``), so a live server sees the same samples again.
 - A motion file (BVH, ASF/AMC, or an archive member ``archive.tar.xz::member``): retargeted
-  and synthesised with the project's own pipeline (the dataset builder's ``ClipProcessor``,
-  imported only here, when asked), prefixed by a T-pose hold that blends into the motion and
+  and synthesised with the project's own pipeline (``motion.clip``, as the dataset builder),
+  prefixed by a T-pose hold that blends into the motion and
   with raw-sensor effects (a mounting rotation per sensor, a world heading, an accelerometer
   bias), so a calibration has something real to undo.
 
@@ -137,6 +137,18 @@ INPUT = InputSpec("replay", ReplayParser, run, None,
                   {"loop": False, "speed": 1.0})
 
 
+def input_spec(kind: str):
+    """The registry's input; ``replay`` straight from this package until its entry point
+    (``fip_bridge.inputs``) is installed."""
+    from ..sensors.registry import get_input
+    try:
+        return get_input(kind)
+    except KeyError:
+        if kind == "replay":
+            return INPUT
+        raise
+
+
 # ----------------------------------------------------------------- synthesis from motion
 
 def _random_rotations(n: int, rms_deg: float, g: torch.Generator) -> torch.Tensor:
@@ -173,18 +185,24 @@ def synthesize(path: str | Path, clip: str | None = None, seed: int = 0, input_n
     """A motion file -> ``(times, batches, info)``: raw six-sensor samples per 60 Hz frame,
     ``HOLD_S`` of T-pose blending (``BLEND_S``) into the motion (see the module docstring);
     ``info``: the clip's name, its subject's measurements and rest joints."""
-    from ..train.dataset import ClipProcessor  # the builder's pipeline (train layer, lazily)
     from ..body.kinematics import forward_kinematics
+    from ..body.shapes import BodyTable
     from ..imu.synthesis import synthesize_imu
+    from ..motion.clip import own_measurements, smpl_clip
+    from ..motion.retarget import JointMap
 
     src = _load_clip(path, clip)
-    _, seqs, _ = ClipProcessor(bodies=0, seed=seed, joint_map=joint_map)(src)
-    seq = seqs[0]
-    local = torch.as_tensor(seq["local_rot"], dtype=torch.float64)      # (T, 24, 4)
-    root = torch.as_tensor(seq["joint_pos"][:, 0], dtype=torch.float64)  # (T, 3)
+    smpl, _ = smpl_clip(src, JointMap.load(joint_map) if joint_map else None)
+    # the clip on its subject's own skeleton, rounded as the dataset stores it (float32)
+    rest32 = smpl.rest_joints.float()
+    meas = own_measurements(smpl.rest_joints.double(), BodyTable.load())
+    if src.meta.get("sex") is not None:  # AMASS knows the subject's gender
+        meas[0] = float(src.meta["sex"])
+    local = R.matrix_to_quat(smpl.local_rot).float().double()          # (T, 24, 4)
+    root = smpl.root_pos.float().double()                              # (T, 3)
     if max_seconds is not None:
         local, root = local[: int(max_seconds * fps)], root[: int(max_seconds * fps)]
-    rest = torch.as_tensor(seq["rest_joints"], dtype=torch.float64)
+    rest = rest32.double()
     # The hold: a T-pose facing the way the motion starts (its root's heading only).
     m0 = R.quat_to_matrix(local[0, 0])
     head = math.atan2(float(m0[0, 2] - m0[2, 0]), float(m0[0, 0] + m0[2, 2]))
@@ -220,7 +238,7 @@ def synthesize(path: str | Path, clip: str | None = None, seed: int = 0, input_n
                                      tuple(float(v) for v in a[k, i]), t)
                         for i, site in enumerate(SENSOR_SITES)])
     info = {"clip": src.name, "source": src.meta.get("source", src.path),
-            "measurements": [float(v) for v in seq["measurements"]],
-            "rest_joints": np.asarray(seq["rest_joints"], np.float64).tolist(),
+            "measurements": [float(v) for v in meas.float()],
+            "rest_joints": rest.numpy().tolist(),
             "hold_s": HOLD_S, "blend_s": BLEND_S}
     return times, batches, info

@@ -13,6 +13,7 @@ import asyncio
 import logging
 
 from ..outputs import protocol as proto
+from .replay import input_spec  # noqa: F401  (lives with the replay input: no cycle via config)
 
 log = logging.getLogger("fip_bridge.server")
 MAX_DEVICES = 4096   # devices the site assigner remembers
@@ -178,16 +179,3 @@ def _announced(parsers: list, device: str) -> tuple[str | None, str]:
             part = positions.get(int(device.rpartition(":")[2]), "")
             return None, "" if part == "none" else part.replace("_", " ")
     return None, ""
-
-
-def input_spec(kind: str):
-    """The registry's input; ``replay`` straight from this package until its entry point
-    (``fip_bridge.inputs``) is installed."""
-    from ..sensors.registry import get_input
-    try:
-        return get_input(kind)
-    except KeyError:
-        if kind == "replay":
-            from .replay import INPUT
-            return INPUT
-        raise

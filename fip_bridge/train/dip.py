@@ -26,7 +26,7 @@ from ..body import rotations as R
 from ..body.shapes import BodyTable
 from ..body.smpl import SmplModel, safe_pickle_load
 from ..imu.normalization import normalize
-from .evaluate import EvalSequence
+from .sequence import EvalSequence
 
 DIP_SENSORS: tuple[int, ...] = (7, 8, 11, 12, 0, 2)  # -> FIP's sensor order (pelvis last)
 DIP_NUM_SENSORS = 17

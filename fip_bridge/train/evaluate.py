@@ -18,39 +18,21 @@ machine the 1.09-hour test split (235,014 frames) takes about 4 minutes.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from ..body import rotations as R
-from ..body.joints import REGRESSED_JOINTS
 from ..body.shapes import BodyTable
 from ..model.stream import load_checkpoint, make_stream, resolve_checkpoint
-from .metrics import METRICS, UNITS, Accumulator, frame_errors, root_fk
+from .metrics import METRICS, UNITS, Accumulator, frame_errors
+from .sequence import EvalSequence
 
 FPS = 60.0
 
 
-@dataclass
-class EvalSequence:
-    """One performer's recording: network input and ground truth (model frame, 60 Hz)."""
-    name: str
-    corpus: str
-    imu_norm: torch.Tensor       # (T, 5, 12) FIP's normalised input
-    gt_local: torch.Tensor       # (T, 24, 3, 3) true local rotations (pelvis: world)
-    rest_joints: torch.Tensor    # (24, 3) the performer's T-pose
-    measurements: torch.Tensor   # (4,) sex, height, arm, leg
-    body: int = -1               # body-table row (for the Mesh metric), -1: none
-
-    def __len__(self) -> int:
-        return int(self.imu_norm.shape[0])
-
-    def initial_pose(self) -> torch.Tensor:
-        """(15, 3, 3): the first frame's root-relative globals of the regressed joints."""
-        glob, _ = root_fk(self.gt_local[:1], self.rest_joints)
-        return glob[0, list(REGRESSED_JOINTS)].float()
+# EvalSequence lives in sequence.py (below both this module and dip.py, which make them)
 
 
 def _mat(q) -> torch.Tensor:
