@@ -137,6 +137,22 @@ namespace FipBridge
             get { return (System.Diagnostics.Stopwatch.GetTimestamp() - Interlocked.Read(ref _lastMessageTicks)) / (double)System.Diagnostics.Stopwatch.Frequency; }
         }
 
+        // Each Start begins a generation; a thread left over from an earlier one (Stop gave up
+        // waiting for it, as Pause does after 0.5 s) must not overwrite the new one's state or socket.
+        int _generation;
+        readonly object _stateLock = new object();
+
+        bool Current(int gen) { return Volatile.Read(ref _generation) == gen; }
+
+        void SetState(ConnectionState s, int gen)
+        {
+            lock (_stateLock)
+            {
+                if (!Current(gen)) return;
+                SetState(s);
+            }
+        }
+
         void SetState(ConnectionState s)
         {
             if (_state == s) return;
@@ -156,8 +172,9 @@ namespace FipBridge
             if (_thread != null) return;
             _cts = new CancellationTokenSource();
             CancellationToken ct = _cts.Token;
-            SetState(ConnectionState.Connecting);   // at once, so State never reads Stopped after Start
-            _thread = new Thread(() => Run(ct)) { IsBackground = true, Name = "fip-bridge websocket" };
+            int gen = Interlocked.Increment(ref _generation);
+            SetState(ConnectionState.Connecting, gen);   // at once, so State never reads Stopped after Start
+            _thread = new Thread(() => Run(ct, gen)) { IsBackground = true, Name = "fip-bridge websocket" };
             _thread.Start();
         }
 
@@ -179,25 +196,29 @@ namespace FipBridge
             _cts.Cancel();
             _thread.Join(timeoutMs);
             _thread = null;
-            SetState(ConnectionState.Stopped);
+            lock (_stateLock)
+            {
+                Interlocked.Increment(ref _generation);   // whatever the old thread still does is stale
+                SetState(ConnectionState.Stopped);
+            }
         }
 
         public void Dispose() { Stop(); }
 
-        void Run(CancellationToken ct)
+        void Run(CancellationToken ct, int gen)
         {
-            try { RunAsync(ct).Wait(); }
+            try { RunAsync(ct, gen).Wait(); }
             catch (AggregateException) { }   // cancelled while waiting: we are stopping
-            SetState(ConnectionState.Stopped);
+            SetState(ConnectionState.Stopped, gen);
         }
 
-        async Task RunAsync(CancellationToken ct)
+        async Task RunAsync(CancellationToken ct, int gen)
         {
             int attempt = 0;
             var buffer = new byte[MaxMessageBytes];
             while (!ct.IsCancellationRequested)
             {
-                SetState(ConnectionState.Connecting);
+                SetState(ConnectionState.Connecting, gen);
                 using (var ws = new ClientWebSocket())
                 using (var link = CancellationTokenSource.CreateLinkedTokenSource(ct))
                 {
@@ -220,12 +241,12 @@ namespace FipBridge
                             }
                         }
                         await connect.ConfigureAwait(false);
-                        _ws = ws;
+                        lock (_stateLock) { if (Current(gen)) _ws = ws; }
                         attempt = 0;
                         Touch();
                         Interlocked.Increment(ref _connects);
                         _lastError = "";
-                        SetState(ConnectionState.Connected);
+                        SetState(ConnectionState.Connected, gen);
                         var connected = Connected;
                         if (connected != null) connected();
                         Task watchdog = Watchdog(ws, link, () => dead = true);
@@ -240,11 +261,11 @@ namespace FipBridge
                     }
                     finally
                     {
-                        _ws = null;
+                        lock (_stateLock) { if (_ws == ws) _ws = null; }
                     }
                 }
                 if (ct.IsCancellationRequested) break;
-                SetState(ConnectionState.WaitingToReconnect);
+                SetState(ConnectionState.WaitingToReconnect, gen);
                 double delay;
                 lock (_random) delay = Backoff.Delay(attempt++, _random.NextDouble());
                 await Task.Delay(TimeSpan.FromSeconds(delay), ct).ConfigureAwait(false);

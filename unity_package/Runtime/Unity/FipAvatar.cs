@@ -57,6 +57,10 @@ namespace FipBridge.Unity
         public long LastSeq { get; private set; }
         public int LastFlags { get; private set; }
 
+        /// <summary>The time step smoothing uses this frame: unscaled unless told otherwise, as
+        /// Time.deltaTime is 0 while the game is paused and the filter would freeze the avatar.</summary>
+        public float SmoothingDeltaTime { get { return useUnscaledTime ? Time.unscaledDeltaTime : Time.deltaTime; } }
+
         public static bool[] DefaultMask()
         {
             var m = new bool[Protocol.NumJoints];
@@ -143,8 +147,7 @@ namespace FipBridge.Unity
             _options.RootScale = rootScale;
             _options.SmoothingSeconds = smoothingSeconds;
             _options.Mask = boneMask;
-            double dt = useUnscaledTime ? Time.unscaledDeltaTime : Time.deltaTime;
-            _retargeter.Apply(_local, hasRoot, root, _options, dt, session.RestOffsets(performerId));
+            _retargeter.Apply(_local, hasRoot, root, _options, SmoothingDeltaTime, session.RestOffsets(performerId));
         }
 
         // Convenience for UI buttons: commands for this avatar's performer.

@@ -270,7 +270,12 @@ namespace FipBridge.Tests
                 Assert.That(Interlocked.Read(ref frames), Is.LessThanOrEqualTo(atPause + 2), "frames kept coming while paused");
                 client.Resume();
                 WaitFor(() => client.Socket.Connects >= 2 && Interlocked.Read(ref frames) > atPause + 10, 30, "frames after resume");
-                var events = client.Session.DrainEvents();
+                // Commands go out on the new socket (not a stale one from before the pause).
+                var events = new List<FipMessage>();
+                int performer = client.Session.PerformerIdAt(0);
+                long id = client.YawReset(performer);
+                Assert.That(id, Is.GreaterThan(0));
+                WaitFor(() => { events.AddRange(client.Session.DrainEvents()); return events.Exists(e => e is AckMessage && ((AckMessage)e).Id == id); }, 20, "the yaw_reset ack after resume");
                 Assert.That(events.Exists(e => e is ConnectionMessage && ((ConnectionMessage)e).State == ConnectionState.Stopped && ((ConnectionMessage)e).Reason == "paused"), Is.True);
                 Assert.That(events.FindAll(e => e is ConnectionMessage && ((ConnectionMessage)e).State == ConnectionState.Connected).Count, Is.EqualTo(2));
                 client.Stop();

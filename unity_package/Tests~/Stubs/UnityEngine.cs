@@ -97,8 +97,13 @@ namespace UnityEngine
 
     public static class Time
     {
-        public static float deltaTime { get { return 0f; } }
-        public static float unscaledDeltaTime { get { return 0f; } }
+        /// <summary>Not Unity API: the frame's real step, set by tests; deltaTime is it times
+        /// timeScale, as in Unity.</summary>
+        public static float unscaledDeltaTimeForTests;
+        public static float timeScale { get; set; }
+        static Time() { timeScale = 1f; }
+        public static float deltaTime { get { return unscaledDeltaTimeForTests * timeScale; } }
+        public static float unscaledDeltaTime { get { return unscaledDeltaTimeForTests; } }
     }
     public static class Application { public static bool isPlaying { get { return false; } } }
 

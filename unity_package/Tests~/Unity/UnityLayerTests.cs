@@ -126,6 +126,29 @@ namespace FipBridge.Tests.UnityLayer
         }
 
         [Test]
+        public void SmoothingKeepsItsTimeStepWhileTheGameIsPaused()
+        {
+            // timeScale 0 makes deltaTime 0, and FipMath.SmoothingWeight(tau, 0) is 0: a smoothed
+            // avatar would freeze. Unscaled time (the default) keeps the real step.
+            var a = new FipAvatar();
+            try
+            {
+                Time.unscaledDeltaTimeForTests = 1f / 60;
+                Time.timeScale = 0f;
+                Assert.That(a.SmoothingDeltaTime, Is.EqualTo(1f / 60));
+                Assert.That(FipMath.SmoothingWeight(0.1, a.SmoothingDeltaTime), Is.GreaterThan(0.1));
+                a.useUnscaledTime = false;
+                Assert.That(a.SmoothingDeltaTime, Is.EqualTo(0f));
+                Assert.That(FipMath.SmoothingWeight(0.1, a.SmoothingDeltaTime), Is.EqualTo(0.0));
+            }
+            finally
+            {
+                Time.timeScale = 1f;
+                Time.unscaledDeltaTimeForTests = 0f;
+            }
+        }
+
+        [Test]
         public void TheWebGlGuardSaysWhy()
         {
             // The guard itself is compiled with UNITY_WEBGL by .ci/unity-tests.sh; its message:
