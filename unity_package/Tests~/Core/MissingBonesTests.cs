@@ -123,18 +123,60 @@ namespace FipBridge.Tests
             var avatar = (Vec3[])offsets.Clone();
             foreach (int j in new[] { 3, 6, 9, 12, 15 }) avatar[j] = avatar[j] * 1.3;
             Quat rootRot = Quat.AxisAngle(new Vec3(0, 1, 0), -0.3);
-            Rig rig = RigFrom(avatar, new[] { 6, 12 }, rootRot, new Vec3(0, 0, 0));
-            var before = new Vec3[24];
-            for (int j = 0; j < 22; j++) if (rig.Bones[j] != null) before[j] = rig.Bones[j].Position;
-            var r = new Retargeter(rig.Root, rig.Bones);
-            r.CaptureRest();
             var identity = new Quat[24];
             for (int j = 0; j < 24; j++) identity[j] = Quat.Identity;
-            r.Apply(identity, false, Vec3.Zero, new RetargetOptions(), 1.0 / 60, offsets);
+            foreach (Vec3[] performer in new[] { offsets, null })   // null: the server sent no skeleton
+            {
+                Rig rig = RigFrom(avatar, new[] { 6, 12 }, rootRot, new Vec3(0, 0, 0));
+                var before = new Vec3[24];
+                for (int j = 0; j < 22; j++) if (rig.Bones[j] != null) before[j] = rig.Bones[j].Position;
+                var r = new Retargeter(rig.Root, rig.Bones);
+                r.CaptureRest();
+                r.Apply(identity, false, Vec3.Zero, new RetargetOptions(), 1.0 / 60, performer);
+                for (int j = 0; j < 22; j++)
+                    if (rig.Bones[j] != null) Assert.That((rig.Bones[j].Position - before[j]).Length, Is.LessThan(1e-9), Protocol.JointNames[j]);
+                Assert.That(r.IsVirtual(6) && r.IsVirtual(12), Is.True);
+                Assert.That(r.IsVirtual(22), Is.False, "the hand ends have no children to place");
+            }
+        }
+
+        [Test]
+        public void OnAnAvatarOfOtherProportionsBonesFollowItsOwnSkeleton([Values(0, 1, 2)] int which)
+        {
+            // A 20 % longer torso and 10 % shorter legs than the performer's: the virtual joints
+            // take the performer's directions at the avatar's scale, so every bone must land where
+            // forward kinematics on the avatar's own skeleton (all bones present) puts it. (Exact
+            // when a chain through missing joints is scaled evenly; a rig that has no UpperChest
+            // carries no trace of where its spine would bend, so uneven chains are estimated.)
+            int[][] missing = { new[] { 9 }, new[] { 6, 9, 12 }, new[] { 9, 12, 13, 14 } };
+            Vec3[] performer = HelloOffsets();
+            var avatar = (Vec3[])performer.Clone();
+            for (int j = 0; j < 24; j++)
+            {
+                bool leg = j == 1 || j == 2 || j == 4 || j == 5 || j == 7 || j == 8 || j == 10 || j == 11;
+                if (j > 0) avatar[j] = avatar[j] * (leg ? 0.9 : 1.2);
+            }
+            FrameMessage f = PositionsFrame();
+            Quat rootRot = Quat.AxisAngle(new Vec3(0, 1, 0), 0.7);
+            var rootPos = new Vec3(2, 0, -1);
+            Rig rig = RigFrom(avatar, missing[which], rootRot, rootPos);
+            var r = new Retargeter(rig.Root, rig.Bones);
+            r.CaptureRest();
+            r.Apply(f.Rotations, true, f.RootPosition, new RetargetOptions(), 1.0 / 60, performer);
+
+            var world = new Quat[24];
+            Retargeter.LocalToWorld(f.Rotations, world);
+            var fk = new Vec3[24];
+            double worst = 0;
             for (int j = 0; j < 22; j++)
-                if (rig.Bones[j] != null) Assert.That((rig.Bones[j].Position - before[j]).Length, Is.LessThan(1e-9), Protocol.JointNames[j]);
-            Assert.That(r.IsVirtual(6) && r.IsVirtual(12), Is.True);
-            Assert.That(r.IsVirtual(22), Is.False, "the hand ends have no children to place");
+            {
+                int p = Protocol.Parents[j];
+                fk[j] = p < 0 ? f.RootPosition : fk[p] + world[p] * avatar[j];
+                if (rig.Bones[j] == null) continue;
+                worst = Math.Max(worst, (rig.Bones[j].Position - (rootPos + rootRot * fk[j])).Length);
+            }
+            Console.WriteLine("missing bones, other proportions [{0}]: worst {1:E2} m", string.Join(",", Array.ConvertAll(missing[which], x => Protocol.HumanoidBones[x])), worst);
+            Assert.That(worst, Is.LessThan(Tolerance));
         }
 
         [Test]
