@@ -24,7 +24,7 @@ def main() -> None:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     client = SimpleUDPClient(args.host, args.port)
     for _, t in frames(args.rate, args.seconds):
-        states = [(SENSOR_SITES[k], q, a) for k, q, a in sensor_states(t)]
+        states = [(SENSOR_SITES[k], q, a) for k, q, a in sensor_states(t, args.still)]
         if args.messages:
             for site, q, a in states:
                 client.send_message(f"/fip/{args.performer}/{site}", [*q, *a, t])

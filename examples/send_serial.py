@@ -24,7 +24,7 @@ def main() -> None:
     with serial.Serial(args.port, args.baudrate) as port:
         for _, t in frames(args.rate, args.seconds):
             t_ms = int(t * 1000)
-            states = sensor_states(t)
+            states = sensor_states(t, args.still)
             if args.binary:
                 port.write(encode_frame(states, t_ms))
             else:

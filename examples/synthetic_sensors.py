@@ -10,17 +10,22 @@ import time
 from fip_bridge.body.joints import SENSOR_SITES
 
 
-def sensor_state(k: int, t: float):
-    """Sensor k swings about the world's vertical (Z up) and sways along its own X."""
-    yaw = 0.6 * math.sin(2 * math.pi * 0.5 * t + k)
+def sensor_state(k: int, t: float, still_s: float = 0.0):
+    """Sensor k holds still for ``still_s`` seconds (a calibration hold), then swings about the
+    world's vertical (Z up) and sways along its own X, easing in over a second."""
+    if t < still_s:
+        return (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    u = t - still_s
+    gain = min(1.0, u)
+    yaw = gain * 0.6 * math.sin(2 * math.pi * 0.5 * u + k)
     quat = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
-    acc = (0.8 * math.sin(2 * math.pi * 1.0 * t + k), 0.0, 0.0)
+    acc = (gain * 0.8 * math.sin(2 * math.pi * 1.0 * u + k), 0.0, 0.0)
     return quat, acc
 
 
-def sensor_states(t: float) -> list[tuple]:
+def sensor_states(t: float, still_s: float = 0.0) -> list[tuple]:
     """``(index, quat, acc)`` of each of the six sensors (``SENSOR_SITES`` order) at time t."""
-    return [(k, *sensor_state(k, t)) for k in range(len(SENSOR_SITES))]
+    return [(k, *sensor_state(k, t, still_s)) for k in range(len(SENSOR_SITES))]
 
 
 def parser(doc: str) -> argparse.ArgumentParser:
@@ -28,6 +33,8 @@ def parser(doc: str) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--rate", type=float, default=60.0, help="frames per second")
     ap.add_argument("--seconds", type=float, default=0.0, help="0: until interrupted")
+    ap.add_argument("--still", type=float, default=8.0, help="seconds to hold still at the start, "
+                    "so the server's --calibrate (3 s countdown, 3 s hold) succeeds")
     return ap
 
 

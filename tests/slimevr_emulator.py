@@ -1,0 +1,183 @@
+"""An emulated set of SlimeVR trackers, as a separate process, written from the SlimeVR
+tracker protocol (UDP, big-endian; not from fip-bridge's parser, which it must not import):
+
+- every packet: i32 type, i64 packet number (+1 per packet per tracker);
+- 3 handshake: i32 board, i32 IMU, i32 MCU, 3 x i32 IMU info, i32 protocol version (the
+  firmware's PROTOCOL_VERSION), u8 length + firmware version string, 6-byte MAC; repeated
+  until the server answers with a packet whose first byte is 3 and that holds "Hey OVR =D";
+- 15 sensor info: u8 sensor id, u8 state, u8 IMU type, u16 config, u8 rest calibration,
+  u8 sensor position (SolarXR BodyPart: 1 head, 5 hip, 8/9 left/right lower leg,
+  14/15 left/right lower arm), u8 data type;
+- 22 feature flags (protocol 22 only): the tracker's flags; a server that answers with its
+  own 22 and bit 0 set accepts bundles (100: repeated u16 length + packet without number);
+- 17 rotation: u8 sensor id, u8 data type 1, f32 x y z w, u8 accuracy; 4 acceleration:
+  f32 x y z (m/s^2, gravity-free, sensor frame), u8 sensor id. Protocol 21 (firmware
+  v0.6.3 - v0.7.2) sends that acceleration in a frame turned +90 deg about the sensor's Z
+  from the rotation's (SlimeVR-Server turns it back by -90 deg for protocol < 22);
+- the server's heartbeat (type 1) is answered with a heartbeat (type 0).
+
+Motion (known, so tests can check it): tracker k turns about a fixed axis by
+``0.5 sin(2 pi 0.7 t + k)`` rad and moves along a fixed world axis by
+``0.05 sin(2 pi 1.1 t + k)`` m, in a right-handed Z-up world; :func:`state` gives the
+orientation (sensor -> world, xyzw) and the world acceleration.
+
+    python tests/slimevr_emulator.py --server 127.0.0.1:6969 --protocol 22 --seconds 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import socket
+import struct
+import sys
+import time
+
+POSITIONS = {"head": 1, "hip": 5, "left_lower_arm": 14, "right_lower_arm": 15,
+             "left_lower_leg": 8, "right_lower_leg": 9}
+ORDER = ("head", "hip", "left_lower_arm", "right_lower_arm", "left_lower_leg", "right_lower_leg")
+HEAD = struct.Struct(">iq")
+
+
+def quat_rotate(q, v):
+    """Rotate v by the unit quaternion q = (x, y, z, w)."""
+    x, y, z, w = q
+    tx, ty, tz = 2 * (y * v[2] - z * v[1]), 2 * (z * v[0] - x * v[2]), 2 * (x * v[1] - y * v[0])
+    return (v[0] + w * tx + y * tz - z * ty, v[1] + w * ty + z * tx - x * tz,
+            v[2] + w * tz + x * ty - y * tx)
+
+
+def state(k: int, t: float):
+    """-> (orientation xyzw sensor -> Z-up world, world acceleration m/s^2, sensor-frame
+    acceleration m/s^2) of tracker k at time t."""
+    axis = (math.sin(k + 1.0), math.cos(2.0 * k + 1.0), 0.6)
+    n = math.sqrt(sum(a * a for a in axis))
+    axis = tuple(a / n for a in axis)
+    ang = 0.5 * math.sin(2 * math.pi * 0.7 * t + k)
+    s = math.sin(ang / 2)
+    q = (axis[0] * s, axis[1] * s, axis[2] * s, math.cos(ang / 2))
+    w = 2 * math.pi * 1.1
+    mag = -0.05 * w * w * math.sin(w * t + k)            # d^2/dt^2 of 0.05 sin(w t + k)
+    along = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))[k % 3]
+    acc_world = tuple(mag * a for a in along)
+    inv = (-q[0], -q[1], -q[2], q[3])
+    return q, acc_world, quat_rotate(inv, acc_world)
+
+
+def wire_acceleration(acc_sensor, protocol: int):
+    """What the firmware puts on the wire: protocol < 22 turns it +90 deg about Z."""
+    x, y, z = acc_sensor
+    return (-y, x, z) if protocol < 22 else (x, y, z)
+
+
+def handshake(number: int, mac: bytes, protocol: int, firmware: str) -> bytes:
+    fw = firmware.encode()
+    return (HEAD.pack(3, number) + struct.pack(">7i", 4, 8, 2, 0, 0, 0, protocol)
+            + bytes((len(fw),)) + fw + mac)
+
+
+def sensor_info(number: int, sensor_id: int, position: int) -> bytes:
+    return HEAD.pack(15, number) + struct.pack(">BBBHBBB", sensor_id, 1, 8, 0, 1, position, 1)
+
+
+def rotation_body(sensor_id: int, q) -> bytes:
+    return struct.pack(">i", 17) + struct.pack(">BBffffB", sensor_id, 1, *q, 0)
+
+
+def acceleration_body(sensor_id: int, acc) -> bytes:
+    return struct.pack(">i", 4) + struct.pack(">fff", *acc) + bytes((sensor_id,))
+
+
+def numbered(number: int, body: bytes) -> bytes:
+    """A packet body (i32 type + payload) with its packet number put in after the type."""
+    return body[:4] + struct.pack(">q", number) + body[4:]
+
+
+def bundle(number: int, bodies) -> bytes:
+    return HEAD.pack(100, number) + b"".join(struct.pack(">H", len(b)) + b for b in bodies)
+
+
+class Tracker:
+    def __init__(self, k: int, server, protocol: int, bundles: bool, position: str | None):
+        self.k, self.server, self.protocol = k, server, protocol
+        self.want_bundles, self.bundles = bundles and protocol >= 22, False
+        self.position = position
+        self.mac = bytes((0x02, 0, 0, 0, 0, k + 1))
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.number = 0
+        self.connected = False
+
+    def next(self) -> int:
+        self.number += 1
+        return self.number
+
+    def send(self, data: bytes) -> None:
+        self.sock.sendto(data, self.server)
+
+    def receive(self) -> None:
+        while True:
+            try:
+                data = self.sock.recv(2048)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:   # ICMP refusal while the server is not up yet
+                return
+            if data[:1] == b"\x03" and b"Hey OVR =D" in data:
+                if not self.connected:
+                    self.connected = True
+                    code = POSITIONS.get(self.position, 0)
+                    self.send(sensor_info(self.next(), 0, code))
+                    if self.protocol >= 22:   # tell the server what this firmware can do
+                        self.send(HEAD.pack(22, self.next()) + b"\x01")
+            elif len(data) >= 12 and HEAD.unpack_from(data)[0] == 1:
+                self.send(HEAD.pack(0, self.next()))
+            elif len(data) >= 13 and HEAD.unpack_from(data)[0] == 22:
+                self.bundles = self.want_bundles and bool(data[12] & 1)
+
+    def step(self, t: float) -> None:
+        self.receive()
+        if not self.connected:
+            self.send(handshake(0, self.mac, self.protocol, f"0.{self.protocol - 14}.0-emu"))
+            return
+        q, _, acc = state(self.k, t)
+        bodies = (rotation_body(0, q), acceleration_body(0, wire_acceleration(acc, self.protocol)))
+        if self.bundles:
+            self.send(bundle(self.next(), bodies))
+        else:
+            for b in bodies:
+                self.send(numbered(self.next(), b))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description="emulated SlimeVR trackers")
+    ap.add_argument("--server", default="127.0.0.1:6969")
+    ap.add_argument("--protocol", type=int, default=22)
+    ap.add_argument("--trackers", type=int, default=6)
+    ap.add_argument("--no-bundles", action="store_true")
+    ap.add_argument("--no-positions", action="store_true", help="announce no body position")
+    ap.add_argument("--rate", type=float, default=60.0)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    args = ap.parse_args()
+    host, _, port = args.server.rpartition(":")
+    trackers = [Tracker(k, (host, int(port)), args.protocol, not args.no_bundles,
+                        None if args.no_positions else ORDER[k % len(ORDER)])
+                for k in range(args.trackers)]
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))   # say how it went when stopped
+    t0, n = time.monotonic(), 0
+    try:
+        while time.monotonic() - t0 < args.seconds:
+            t = time.monotonic() - t0
+            for tr in trackers:
+                tr.step(t)
+            n += 1
+            time.sleep(max(0.0, t0 + n / args.rate - time.monotonic()))
+    finally:
+        print(" ".join(f"{'connected' if tr.connected else 'unanswered'}"
+                       f"{'+bundles' if tr.bundles else ''}" for tr in trackers), flush=True)
+
+
+if __name__ == "__main__":
+    main()
