@@ -277,7 +277,7 @@ namespace FipBridge
         async Task Watchdog(ClientWebSocket ws, CancellationTokenSource link, Action markDead)
         {
             double nextBeat = 0, elapsed = 0;
-            const double step = 0.1;
+            const double step = 0.25;   // a Task.Delay per tick: 4 small allocations a second, off the frame path
             while (!link.IsCancellationRequested)
             {
                 try { await Task.Delay(TimeSpan.FromSeconds(step), link.Token).ConfigureAwait(false); }

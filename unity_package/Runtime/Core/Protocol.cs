@@ -29,7 +29,8 @@ namespace FipBridge
 
         // Error codes of the spec; ProtocolException.Code is one of these.
         public const string BadMessage = "bad_message", UnknownType = "unknown_type",
-            UnknownPerformer = "unknown_performer", InvalidValue = "invalid_value", TooLarge = "too_large";
+            UnknownPerformer = "unknown_performer", InvalidValue = "invalid_value", TooLarge = "too_large",
+            RateLimited = "rate_limited";
 
         /// <summary>SMPL joint order, the order of every per-joint array on the wire.</summary>
         public static readonly string[] JointNames = {

@@ -292,7 +292,7 @@ namespace FipBridge.Tests
         public void AFrozenServerIsNoticedWithinTheDeadlineAndTheClientRecovers()
         {
             // SIGSTOP freezes the server with its sockets open: TCP stays up, nothing arrives.
-            // The watchdog must drop the link within LivenessTimeoutSeconds (plus its 0.1 s tick
+            // The watchdog must drop the link within LivenessTimeoutSeconds (plus its 0.25 s tick
             // and scheduling slack), and after SIGCONT the client must reconnect by itself.
             string url = Environment.GetEnvironmentVariable("FIP_LIVE_STOP_URL");
             string pid = Environment.GetEnvironmentVariable("FIP_LIVE_STOP_PID");
