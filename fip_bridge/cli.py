@@ -24,7 +24,8 @@ def _cmd_dataset_build(args) -> int:
     summary = build_dataset(args.source or _default_sources(), args.out, bodies=args.bodies,
                             seed=args.seed, joint_map=args.joint_map, workers=args.workers,
                             shard_frames=args.shard_frames, progress=not args.quiet,
-                            limit=args.limit, smpl_model=args.smpl_model)
+                            limit=args.limit, smpl_model=args.smpl_model, mirror=args.mirror,
+                            acc_smoothing=tuple(args.acc_smoothing))
     print(json.dumps(summary, indent=2) if args.json else summary["text"])
     return 0
 
@@ -64,6 +65,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--bodies", type=int, default=1,
                    help="body-table bodies paired with each clip, besides the subject's own (default 1)")
     b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--mirror", action="store_true",
+                   help="also each clip's left-right mirror image (a new sequence of the same performer)")
+    b.add_argument("--acc-smoothing", type=int, nargs="+", default=[4], metavar="N",
+                   help="acceleration stencils (+-N frames) to draw from per sequence: 1 is "
+                   "instantaneous like a real IMU, 4 the peers' smoothed synthesis (default 4)")
     b.add_argument("--joint-map", help="a joint-map JSON for a rig the built-in maps don't know")
     b.add_argument("--workers", type=int, default=2)
     b.add_argument("--shard-frames", type=int, default=200_000)

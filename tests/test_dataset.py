@@ -91,12 +91,25 @@ def test_build_is_seeded_and_inspect_reports_sanity(archive, tmp_path):
 def test_assign_splits_keeps_families_apart_and_fills_fractions():
     groups = {f"cmu:{i:02d}": 100 for i in range(20)}
     groups.update({f"bandai:{s}": 1000 for s in "abcdefg"})
-    sp = assign_splits(groups, seed=0)
+    sp = assign_splits(groups, seed=0, holdout={})
     for fam, total in (("cmu", 2000), ("bandai", 7000)):
         test = sum(groups[g] for g in groups if g.startswith(fam) and sp[g] == "test")
         assert 0.12 * total <= test <= 0.12 * total + max(groups[g] for g in groups if g.startswith(fam))
         assert any(sp[g] == "train" for g in groups if g.startswith(fam))
     assert assign_splits({"solo:1": 10}, 0) == {"solo:1": "train"}
+
+
+def test_holdout_performers_go_whole_to_their_split():
+    """The honest split: named performers are held out, the rest of their family trains,
+    families the holdout does not name still split by fraction."""
+    groups = {f"cmu:{i:02d}": 100 for i in range(2, 17)}
+    groups.update({"cmu:salsa": 500, "cmu:indian": 300, "reactidle:001": 50, "reactidle:002": 50})
+    groups.update({f"bandai:{s}": 1000 for s in "abcdefg"})
+    sp = assign_splits(groups, seed=0)
+    assert sp["cmu:03"] == sp["cmu:14"] == sp["cmu:salsa"] == sp["reactidle:001"] == "test"
+    assert sp["cmu:10"] == sp["cmu:16"] == "val"
+    assert sp["cmu:02"] == sp["cmu:indian"] == sp["reactidle:002"] == "train"
+    assert sum(sp[f"bandai:{s}"] == "test" for s in "abcdefg") >= 1
 
 
 def test_cli_build_reports_a_bad_source_clearly(tmp_path):

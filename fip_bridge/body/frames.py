@@ -32,6 +32,12 @@ def model_to_unity_matrix(r: Tensor) -> Tensor:
     return r * m[:, None] * m[None, :]
 
 
+# A left-right mirror image of a motion in the model frame is the same reflection of X
+# (with the left and right joints swapped: ``joints.MIRROR_JOINTS``).
+mirror_x_position = model_to_unity_position
+mirror_x_matrix = model_to_unity_matrix
+
+
 def model_to_unity_quat(q: Tensor) -> Tensor:
     """wxyz in the model frame to wxyz in Unity's frame (Unity's constructor takes x, y, z, w)."""
     return q * q.new_tensor([1.0, 1.0, -1.0, -1.0])

@@ -18,6 +18,10 @@ PARENTS: tuple[int, ...] = (
 )
 NUM_JOINTS = 24
 JOINT_INDEX: dict[str, int] = {name: i for i, name in enumerate(JOINT_NAMES)}
+# Each joint's left-right twin (itself on the midline): mirroring a motion swaps them.
+MIRROR_JOINTS: tuple[int, ...] = tuple(
+    JOINT_INDEX[{"L": "R", "R": "L"}[n[0]] + n[1:]] if n[:2] in ("L_", "R_") else i
+    for i, n in enumerate(JOINT_NAMES))
 
 # The 15 rotations the network regresses; the others come from the pelvis sensor (0) or
 # are identity in the local frame (ankles' children, wrists, hands).

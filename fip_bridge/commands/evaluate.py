@@ -18,7 +18,8 @@ def _run(args) -> int:
                                  split=args.split, seed=args.seed, limit=args.limit,
                                  average_shape=args.average_shape, report=args.report,
                                  smpl_model=args.smpl_model, joint_map=args.joint_map,
-                                 progress=not (args.quiet or args.json))
+                                 progress=not (args.quiet or args.json),
+                                 acc_smoothing=args.acc_smoothing, performers=args.performers)
     text = result.pop("text")
     print(json.dumps(result) if args.json else text)
     return 0
@@ -36,6 +37,13 @@ def register(sub) -> None:
     p.add_argument("--split", default="test", choices=("train", "val", "test"))
     p.add_argument("--seed", type=int, default=0, help="the corruption model's seed (--source)")
     p.add_argument("--limit", type=int, help="at most this many sequences")
+    p.add_argument("--acc-smoothing", type=int, metavar="N", help="synthesise acceleration "
+                   "with a +-N-frame stencil: 1 is instantaneous, as a real IMU (the realistic "
+                   "test), 4 the smoothed synthesis of the peers (default: 4 with --source, the "
+                   "stored sensors with --data)")
+    p.add_argument("--performers", choices=("train", "val", "test"), help="with --source: "
+                   "only the performers the dataset builder puts in this split (e.g. test: "
+                   "people the shipped model never trained on)")
     p.add_argument("--average-shape", action="store_true", help="feed the body table's mean "
                    "measurements (per sex) instead of each performer's (the paper's ablation)")
     p.add_argument("--smpl-model", help="an SMPL model file (.npz or .pkl) for AMASS motion "

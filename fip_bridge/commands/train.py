@@ -23,6 +23,11 @@ def register(sub) -> None:
     p.add_argument("--max-minutes", type=float, default=d.max_minutes,
                    help="stop resumably after this wall time (0: run to the end)")
     p.add_argument("--threads", type=int, default=d.threads)
+    p.add_argument("--family-weights", default=d.family_weights,
+                   help="window draw shares per corpus family, e.g. 'cmu=0.5,bandai=0.35' (the "
+                   "rest by frames; '' draws by frames only; default %(default)s)")
+    p.add_argument("--device", default=d.device, help="cpu or cuda (default %(default)s)")
+    p.add_argument("--amp", action="store_true", help="bfloat16 autocast (for CUDA)")
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     p.add_argument("--max-sequences", type=int, help="use only the first N sequences (quick tries)")
     p.add_argument("--resume", action="store_true", help="continue from OUT.train.pt")
@@ -35,7 +40,8 @@ def _run(args) -> int:
     cfg = TrainConfig(arch=args.arch, ablation=args.ablation, epochs=args.epochs,
                       batch=args.batch, window=args.window, lr=args.lr, seed=args.seed,
                       max_minutes=args.max_minutes, threads=args.threads,
-                      checkpoint_every=args.checkpoint_every)
+                      checkpoint_every=args.checkpoint_every,
+                      family_weights=args.family_weights, device=args.device, amp=args.amp)
     res = train(args.data, args.out, cfg, resume=args.resume, progress=not args.quiet,
                 max_sequences=args.max_sequences)
     print(json.dumps(res))

@@ -19,8 +19,8 @@ from .source import MotionFormatError, SourceMotion
 MOTION_SUFFIXES = (".bvh", ".asf", ".amc")
 _TAR_SUFFIXES = (".tar", ".tar.gz", ".tgz", ".tar.xz", ".txz", ".tar.bz2", ".tbz2")
 ARCHIVE_SEP = "::"  # "archive.tar.xz::member/path.bvh"
-LICENCES = {"cmu-asfamc": "CMU", "cmu-bvh": "CMU", "bandai-1": "CC-BY-NC-4.0",
-            "bandai-2": "CC-BY-NC-4.0"}
+LICENCES = {"cmu-asfamc": "CMU", "cmu-bvh": "CMU", "cmu-dance": "CMU",
+            "bandai-1": "CC-BY-NC-4.0", "bandai-2": "CC-BY-NC-4.0", "reactidle": "MIT"}
 
 Opener = Callable[[], bytes]
 
@@ -79,7 +79,10 @@ def guess_meta(name: str) -> dict:
     """corpus / subject / licence guessed from a member name.
 
     Bandai names are ``dataset-{1,2}_{content}_{style}_{take}.bvh``; CMU ones
-    ``{subject}_{take}`` (or a path containing "cmu"); anything else is "custom".
+    ``{subject}_{take}`` (or a path containing "cmu"); ``cmu-dance/{salsa,indian,martial}/
+    NN.bvh`` (no subject ids: each style is one group, since CMU's salsa takes are one
+    couple's, subjects 60/61, and its Indian dance one dancer's); ReActIdle
+    ``reactidle/.../NNN_{acted,genuine}.bvh`` (NNN is the person); anything else "custom".
     """
     full = name.replace("\\", "/").lower()
     p = _inner(name)
@@ -87,6 +90,16 @@ def guess_meta(name: str) -> dict:
     meta: dict = {"corpus": "custom", "subject": None, "licence": None}
     bandai = re.match(r"dataset-([12])_(.+)_([^_]+)_(\d+)$", stem)
     cmu = re.match(r"(\d+)_(\d+)$", stem)
+    dance = re.search(r"cmu-dance/(salsa|indian|martial)/", full)
+    idle = re.match(r"(\d+)_(acted|genuine)$", stem)
+    if dance and ext == ".bvh":
+        meta.update(corpus="cmu-dance", subject=dance.group(1), style=dance.group(1),
+                    licence=LICENCES["cmu-dance"])
+        return meta
+    if idle and ext == ".bvh" and "reactidle" in full:
+        meta.update(corpus="reactidle", subject=idle.group(1), style=idle.group(2),
+                    licence=LICENCES["reactidle"])
+        return meta
     if bandai and ext == ".bvh":
         # Bandai files carry no actor id: the style word stands in for the subject
         meta.update(corpus=f"bandai-{bandai.group(1)}", subject=bandai.group(3),

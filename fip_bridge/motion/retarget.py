@@ -38,7 +38,7 @@ Tensor = torch.Tensor
 _UP = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
 
 # Corpora sharing one rig share one map.
-_CORPUS_MAP = {"bandai-1": "bandai", "bandai-2": "bandai"}
+_CORPUS_MAP = {"bandai-1": "bandai", "bandai-2": "bandai", "cmu-dance": "cmu-bvh"}
 
 
 @dataclass

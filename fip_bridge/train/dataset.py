@@ -1,10 +1,13 @@
 """``fip-bridge dataset build``: motion files -> SMPL-24 clips -> bodies -> virtual IMUs -> shards.
 
-Per clip: import, retarget, resample to 60 Hz; pair it with the subject's own skeleton and
+Per clip: import, retarget, resample to 60 Hz; with ``mirror`` also its left-right mirror
+image (a new sequence of the same performer); pair each with the subject's own skeleton and
 ``bodies`` bodies drawn from the body table; pose each by forward kinematics, synthesise
-the six IMUs, corrupt them (seeded by clip and body) and normalise as FIP does. Clips are
-processed in worker processes; shards are grouped by subject, and the split (by subject,
-so no performer is in two splits) is chosen once every group's size is known.
+the six IMUs (each sequence's acceleration stencil drawn from ``acc_smoothing``), corrupt
+them (seeded by clip and body) and normalise as FIP does. Clips are processed in worker
+processes; shards are grouped by performer, and the split (by performer, so no performer is
+in two splits) is chosen once every group's size is known: the ``HOLDOUT`` performers first,
+then whole groups by frame fraction for families it does not name.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ import torch
 
 from ..body import kinematics as K
 from ..body import rotations as R
+from ..body.frames import mirror_x_matrix, mirror_x_position
+from ..body.joints import MIRROR_JOINTS
 from ..body.shapes import BodyTable, measurements_from_joints, skeleton_h0
 from ..imu.corruption import CorruptionConfig, corrupt
 from ..imu.normalization import normalize
@@ -34,6 +39,14 @@ from .shards import SPLITS, ShardWriter
 
 SPLIT_FRACTIONS = {"test": 0.12, "val": 0.06}  # of each corpus family's frames
 MIN_FRAMES = 30  # clips shorter than half a second at 60 Hz teach nothing
+# Performers held out of training, by group key (family:subject). The headline test is made
+# of people the model never saw: whole CMU subjects (ASF/AMC and BVH together), CMU's salsa
+# couple, ReActIdle people. Bandai has no actor ids, so its held-out styles (by fraction)
+# measure unseen content and style of the same three actors.
+HOLDOUT = {
+    "test": ("cmu:03", "cmu:14", "cmu:salsa", "reactidle:001", "reactidle:007", "reactidle:012"),
+    "val": ("cmu:10", "cmu:16", "reactidle:004", "reactidle:009"),
+}
 
 
 def family(corpus: str) -> str:
@@ -53,12 +66,41 @@ def _quat(m: torch.Tensor) -> np.ndarray:
     return R.matrix_to_quat(m).numpy().astype(np.float32)
 
 
+def mirror_clip(clip: Retargeted) -> Retargeted:
+    """The clip's left-right mirror image: X reflected, left and right joints swapped."""
+    sw = list(MIRROR_JOINTS)
+    return Retargeted(f"{clip.name}~mirror", mirror_x_matrix(clip.local_rot[:, sw]),
+                      mirror_x_position(clip.root_pos), mirror_x_position(clip.rest_joints[sw]),
+                      clip.fps, dict(clip.meta))
+
+
+def sensor_inputs(glob: torch.Tensor, pos: torch.Tensor, n: int, corruption: CorruptionConfig,
+                  g: torch.Generator):
+    """Posed clip -> corrupted IMUs and FIP's normalised input; ``n`` the acceleration
+    stencil (1: instantaneous, as a real accelerometer; 4: the peers' smoothed synthesis)."""
+    imu = synthesize_imu(glob, pos, n=n)
+    ori, acc = corrupt(imu.ori, imu.acc, corruption, g)
+    return ori, acc, normalize(ori, acc)
+
+
+def resynthesize(seq: dict, n: int, seed: int = 0) -> np.ndarray:
+    """A stored sequence's normalised IMU input made anew from its poses with stencil ``n``
+    and the seeded corruption model (e.g. instantaneous acceleration for a realistic test)."""
+    glob = R.quat_to_matrix(torch.as_tensor(np.asarray(seq["global_rot"], dtype=np.float32)))
+    pos = torch.as_tensor(np.asarray(seq["joint_pos"], dtype=np.float32))
+    g = torch.Generator().manual_seed(_seed(seed, seq["seq_corpus"], seq["seq_clip"],
+                                            int(seq["seq_body"]), "resynth"))  # same errors for every n
+    return sensor_inputs(glob, pos, n, CorruptionConfig(), g)[2].x.numpy()
+
+
 class ClipProcessor:
     """Everything one clip needs; built once per worker process."""
 
-    def __init__(self, bodies: int, seed: int, joint_map: str | None):
+    def __init__(self, bodies: int, seed: int, joint_map: str | None, mirror: bool = False,
+                 acc_smoothing: tuple[int, ...] = (4,)):
         self.table = BodyTable.load()
-        self.bodies, self.seed = bodies, seed
+        self.bodies, self.seed, self.mirror = bodies, seed, mirror
+        self.acc_smoothing = tuple(int(n) for n in acc_smoothing)
         self.jmap = JointMap.load(joint_map) if joint_map else None
         self.corruption = CorruptionConfig()
 
@@ -73,18 +115,25 @@ class ClipProcessor:
         clip = resample(trim_glitches(clip))
         if clip.local_rot.shape[0] < MIN_FRAMES:
             raise ValueError(f"{getattr(src, 'path', src.name)}: only {clip.local_rot.shape[0]} frames at 60 Hz")
+        seqs = []
+        for variant in ([clip, mirror_clip(clip)] if self.mirror else [clip]):
+            seqs += self.variant(src, variant)
+        return subject_key(src.meta), seqs, dict(fid, frames=int(clip.local_rot.shape[0]))
+
+    def variant(self, src, clip) -> list[dict]:
+        """The clip on its subject's own skeleton and on ``bodies`` table bodies."""
         own_rest = clip.rest_joints.double()
         own_meas = self.own_measurements(own_rest)
         if src.meta.get("sex") is not None:  # AMASS knows the subject's gender
             own_meas[0] = float(src.meta["sex"])
-        g = torch.Generator().manual_seed(_seed(self.seed, src.meta.get("corpus"), src.name))
+        g = torch.Generator().manual_seed(_seed(self.seed, src.meta.get("corpus"), clip.name))
         picks = torch.randint(len(self.table), (self.bodies,), generator=g).tolist()
         seqs = [self.sequence(src, clip, -1, own_rest, own_meas, own_rest)]
         for b in picks:
             rest = torch.as_tensor(self.table.rest_joints[b], dtype=torch.float64)
             meas = torch.as_tensor(self.table.measurements[b], dtype=torch.float64)
             seqs.append(self.sequence(src, clip, b, rest, meas, own_rest))
-        return subject_key(src.meta), seqs, dict(fid, frames=int(clip.local_rot.shape[0]))
+        return seqs
 
     def own_measurements(self, rest: torch.Tensor) -> torch.Tensor:
         # mocap files carry no sex: take the nearest table body's by the three lengths
@@ -98,12 +147,12 @@ class ClipProcessor:
         root = clip.root_pos.double() * (leg(rest) / leg(own_rest))  # a bigger body strides further
         glob, pos = K.forward_kinematics(clip.local_rot.double(), rest - rest[0], root)
         glob, pos = glob.float(), pos.float()
-        imu = synthesize_imu(glob, pos)
-        g = torch.Generator().manual_seed(_seed(self.seed, src.meta.get("corpus"), src.name, body))
-        ori, acc = corrupt(imu.ori, imu.acc, self.corruption, g)
-        norm = normalize(ori, acc)
+        g = torch.Generator().manual_seed(_seed(self.seed, src.meta.get("corpus"), clip.name, body))
+        n = self.acc_smoothing[int(torch.randint(len(self.acc_smoothing), (1,), generator=g))]
+        ori, acc, norm = sensor_inputs(glob, pos, n, self.corruption, g)
         return {
-            "seq_clip": src.name, "seq_subject": subject_key(src.meta),
+            "seq_clip": clip.name,
+            "seq_subject": subject_key(src.meta), "seq_acc_n": np.int64(n),
             "seq_corpus": src.meta.get("corpus", "custom"),
             "seq_licence": src.meta.get("licence", "unknown"),
             "seq_body": np.int64(body),
@@ -118,10 +167,10 @@ class ClipProcessor:
 _worker: ClipProcessor | None = None
 
 
-def _init_worker(bodies, seed, joint_map):
+def _init_worker(bodies, seed, joint_map, mirror, acc_smoothing):
     global _worker
     torch.set_num_threads(1)
-    _worker = ClipProcessor(bodies, seed, joint_map)
+    _worker = ClipProcessor(bodies, seed, joint_map, mirror, acc_smoothing)
 
 
 def _run(src: SourceMotion | Retargeted):
@@ -144,15 +193,22 @@ def _amass_clips(paths: list[str], smpl_model: str | None, on_error):
             on_error(path, e)
 
 
-def assign_splits(group_frames: dict[str, int], seed: int) -> dict[str, str]:
-    """Per corpus family, in a seeded order, give whole subject groups to test, then val,
-    until each holds its fraction of the family's frames; the rest train. A family with a
-    single group trains only."""
+def assign_splits(group_frames: dict[str, int], seed: int,
+                  holdout: dict[str, tuple[str, ...]] | None = None) -> dict[str, str]:
+    """Groups named in ``holdout`` (default ``HOLDOUT``) go to their split and the rest of
+    their family trains. Every other family: in a seeded order, whole groups to test, then
+    val, until each holds its fraction of the family's frames; the rest train. A family with
+    a single group trains only."""
+    holdout = HOLDOUT if holdout is None else holdout
+    fixed = {g: sp for sp, gs in holdout.items() for g in gs}
     out: dict[str, str] = {}
     fams: dict[str, list[str]] = {}
     for g in group_frames:
         fams.setdefault(g.split(":")[0], []).append(g)
     for fam, groups in sorted(fams.items()):
+        if any(g in fixed for g in groups):
+            out.update({g: fixed.get(g, "train") for g in groups})
+            continue
         groups.sort(key=lambda g: _seed(seed, g))
         total = sum(group_frames[g] for g in groups)
         filled = {"test": 0, "val": 0}
@@ -173,7 +229,8 @@ def assign_splits(group_frames: dict[str, int], seed: int) -> dict[str, str]:
 
 def build_dataset(sources, out, bodies: int = 1, seed: int = 0, joint_map: str | None = None,
                   workers: int = 2, shard_frames: int = 200_000, progress: bool = True,
-                  limit: int | None = None, smpl_model: str | None = None) -> dict:
+                  limit: int | None = None, smpl_model: str | None = None,
+                  mirror: bool = False, acc_smoothing: tuple[int, ...] = (4,)) -> dict:
     """Build a dataset folder from motion files (BVH, ASF/AMC, archives, folders) and AMASS
     ``.npz`` files (which need ``smpl_model``, the user's SMPL model file)."""
     out = Path(out)
@@ -194,7 +251,7 @@ def build_dataset(sources, out, bodies: int = 1, seed: int = 0, joint_map: str |
     clips = 0
     bar = _Progress(progress)
     ctx = mp.get_context("spawn")  # fork after torch has run can deadlock
-    with ctx.Pool(workers, _init_worker, (bodies, seed, joint_map)) as pool:
+    with ctx.Pool(workers, _init_worker, (bodies, seed, joint_map, mirror, acc_smoothing)) as pool:
         for status, payload in pool.imap(_run, motions, chunksize=2):
             if status == "error":
                 on_error(*payload)
@@ -216,6 +273,7 @@ def build_dataset(sources, out, bodies: int = 1, seed: int = 0, joint_map: str |
     splits = assign_splits({g: w.frames for g, w in writers.items()}, seed)
     manifest = {
         "format": "fip-bridge-dataset/1", "fps": 60.0, "seed": seed, "bodies": bodies,
+        "mirror": mirror, "acc_smoothing": list(acc_smoothing), "holdout": HOLDOUT,
         "sources": [str(s) for s in sources],
         "shards": {sp: sorted(f for g, w in writers.items() if splits[g] == sp for f in w.files)
                    for sp in SPLITS},

@@ -50,11 +50,17 @@ def from_record(seq: dict) -> EvalSequence:
         body=int(seq["seq_body"]))
 
 
-def dataset_sequences(folder, split: str = "test", limit: int | None = None):
+def dataset_sequences(folder, split: str = "test", limit: int | None = None,
+                      acc_smoothing: int | None = None, seed: int = 0):
+    """A dataset split's sequences; with ``acc_smoothing`` their IMUs are synthesised anew
+    from the poses with that stencil (``None``: the stored ones)."""
+    from .dataset import resynthesize
     from .shards import iter_sequences
     for i, seq in enumerate(iter_sequences(folder, split)):
         if limit is not None and i >= limit:
             return
+        if acc_smoothing is not None:
+            seq["imu_norm"] = resynthesize(seq, acc_smoothing, seed)
         yield from_record(seq)
 
 
@@ -66,15 +72,17 @@ def _process_retargeted(proc, clip) -> dict:
 
 def source_sequences(sources, seed: int = 0, joint_map: str | None = None,
                      limit: int | None = None, smpl_model: str | None = None,
-                     on_error=None):
+                     on_error=None, acc_smoothing: int = 4, performers: str | None = None):
     """Evaluation sequences from motion files (BVH/ASF/AMC, AMASS ``.npz``, DIP ``.pkl``;
     files, folders, archives), each on its subject's own skeleton with the seeded
-    corruption model. A file that fails calls ``on_error(path, exception)`` (default:
-    raise); at most ``limit`` sequences."""
+    corruption model and acceleration stencil ``acc_smoothing``. ``performers`` ("test",
+    "val", "train") keeps only the clips of performers the dataset builder puts in that
+    split (``dataset.HOLDOUT``). A file that fails calls ``on_error(path, exception)``
+    (default: raise); at most ``limit`` sequences."""
     from ..body.smpl import SmplModel
     from ..motion.amass import is_amass, load_amass
     from ..motion.files import load_motions
-    from .dataset import ClipProcessor
+    from .dataset import HOLDOUT, ClipProcessor, subject_key
     from .dip import load_dip
     amass, dip, other = [], [], []
     for s in map(Path, sources):
@@ -87,8 +95,12 @@ def source_sequences(sources, seed: int = 0, joint_map: str | None = None,
     smpl = SmplModel.load(smpl_model) if smpl_model else None
     if amass and smpl is None:
         raise ValueError("AMASS .npz sources need an SMPL model file (--smpl-model)")
-    proc = ClipProcessor(0, seed, joint_map)
+    proc = ClipProcessor(0, seed, joint_map, acc_smoothing=(acc_smoothing,))
     on_error = on_error or _raise
+    held = {g for gs in HOLDOUT.values() for g in gs}
+    wanted = lambda meta: performers is None or (
+        subject_key(meta) in HOLDOUT.get(performers, ()) if performers != "train"
+        else subject_key(meta) not in held)
 
     def makers():
         for f in amass:
@@ -97,7 +109,8 @@ def source_sequences(sources, seed: int = 0, joint_map: str | None = None,
             yield str(f), lambda f=f: load_dip(f, smpl, table=proc.table)
         if other:
             for src in load_motions(other, on_error=on_error):
-                yield src.path, lambda src=src: from_record(proc(src)[1][0])
+                if wanted(src.meta):
+                    yield src.path, lambda src=src: from_record(proc(src)[1][0])
 
     count = 0
     for name, make in makers():
@@ -185,6 +198,7 @@ def evaluate_model(model, seqs, average_shape: bool = False, keep: bool = False,
     table = table or BodyTable.load()
     bar = _bar(progress, sum(len(s) for s in seqs))
     per: dict[str, Accumulator] = {}
+    seq_means: list[dict] = []
     t0 = time.perf_counter()
     for s, local, glob in run_model(model, seqs, average_shape, table=table,
                                     progress=bar.update if bar else None, **run_kw):
@@ -193,6 +207,9 @@ def evaluate_model(model, seqs, average_shape: bool = False, keep: bool = False,
             mesh = (table.rest_vertices(s.body), table.mesh_weights)
         err = frame_errors(local, glob, s.gt_local, s.rest_joints, FPS, mesh)
         per.setdefault(s.corpus, Accumulator(keep)).add(err)
+        one = Accumulator()
+        one.add(err)
+        seq_means.append(one.summary())
     secs = time.perf_counter() - t0
     if bar:
         bar.close()
@@ -203,17 +220,28 @@ def evaluate_model(model, seqs, average_shape: bool = False, keep: bool = False,
     result.update(sequences=len(seqs), seconds=round(secs, 2),
                   frames_per_second=round(overall.frames / max(secs, 1e-9)),
                   average_shape=bool(average_shape),
-                  per_corpus={c: a.summary() for c, a in sorted(per.items())})
+                  per_corpus={c: a.summary() for c, a in sorted(per.items())},
+                  per_sequence_mean=_sequence_mean(seq_means))
     if keep:
         result["_accumulators"] = {"overall": overall, **dict(sorted(per.items()))}
     return result
+
+
+def _sequence_mean(rows: list[dict]) -> dict:
+    """Each metric averaged over sequences (the paper's overall), not over frames."""
+    out = {}
+    for k in METRICS:
+        vals = [r[k] for r in rows if r.get(k) is not None]
+        out[k] = round(float(np.mean(vals)), 4) if vals else None
+    return out
 
 
 def evaluate_checkpoint(path="default", sources=None, data: str | None = None,
                         split: str = "test", seed: int = 0, limit: int | None = None,
                         average_shape: bool = False, report: str | None = None,
                         smpl_model: str | None = None, joint_map: str | None = None,
-                        progress: bool = False, **run_kw) -> dict:
+                        progress: bool = False, acc_smoothing: int | None = None,
+                        performers: str | None = None, **run_kw) -> dict:
     """Load a checkpoint (``"default"`` or a path), build or read the evaluation set, score
     it; with ``report`` a folder, also write the per-joint CSV and violin plots there."""
     ckpt = resolve_checkpoint(path)
@@ -221,19 +249,23 @@ def evaluate_checkpoint(path="default", sources=None, data: str | None = None,
     skipped: list[dict] = []
     t0 = time.perf_counter()
     if data is not None:
-        seqs = list(dataset_sequences(data, split, limit))
+        seqs = list(dataset_sequences(data, split, limit, acc_smoothing, seed))
     elif sources:
         seqs = list(source_sequences(sources, seed, joint_map, limit, smpl_model,
                                      on_error=lambda p, e: skipped.append(
-                                         {"file": str(p), "error": f"{type(e).__name__}: {e}"})))
+                                         {"file": str(p), "error": f"{type(e).__name__}: {e}"}),
+                                     acc_smoothing=4 if acc_smoothing is None else acc_smoothing,
+                                     performers=performers))
     else:
         raise ValueError("give --source PATH... or --data DIR")
     build = time.perf_counter() - t0
     result = evaluate_model(model, seqs, average_shape, keep=report is not None,
                             progress=progress, **run_kw)
     result.update(checkpoint=str(ckpt), skipped=skipped, build_seconds=round(build, 2),
-                  evaluation_set={"data": data, "split": split} if data else
-                  {"sources": [str(s) for s in sources], "seed": seed})
+                  evaluation_set={"data": data, "split": split, "acc_smoothing": acc_smoothing}
+                  if data else {"sources": [str(s) for s in sources], "seed": seed,
+                                "acc_smoothing": 4 if acc_smoothing is None else acc_smoothing,
+                                "performers": performers})
     accs = result.pop("_accumulators", None)
     if report is not None:
         from .report import write_report
@@ -254,6 +286,10 @@ def format_result(r: dict) -> str:
     for name, m in rows:
         lines.append(f"{name[:14]:14s}" + "".join(f"  {fmt(m[k])}" for k in METRICS)
                      + f"{m['frames']:>10,}")
+    if r.get("per_sequence_mean"):
+        m = r["per_sequence_mean"]
+        lines.append(f"{'per sequence':14s}" + "".join(f"  {fmt(m[k])}" for k in METRICS)
+                     + f"{r['sequences']:>10,} seq")
     if r.get("Jitter_gt") is not None:
         lines.append(f"ground truth's own jitter {r['Jitter_gt']:.2f} km/s^3")
     if r.get("skipped"):

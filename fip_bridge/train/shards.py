@@ -7,7 +7,8 @@ concatenated; ``seq_start``/``seq_len`` index the frames. Rotations are unit qua
 (w, x, y, z) in the model frame.
 
 Per sequence: ``seq_clip``, ``seq_subject``, ``seq_corpus``, ``seq_licence`` (strings),
-``seq_body`` (body-table row, -1 for the subject's own skeleton), ``seq_start``,
+``seq_body`` (body-table row, -1 for the subject's own skeleton), ``seq_acc_n`` (the
+acceleration stencil its IMUs were synthesised with; absent in older datasets), ``seq_start``,
 ``seq_len``, ``measurements`` (S, 4: sex, height, arm, leg), ``skeleton`` (S, 19, 3: FIP's
 h0), ``rest_joints`` (S, 24, 3).
 
@@ -25,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 SEQ_KEYS = ("seq_clip", "seq_subject", "seq_corpus", "seq_licence", "seq_body",
-            "measurements", "skeleton", "rest_joints")
+            "seq_acc_n", "measurements", "skeleton", "rest_joints")
 FRAME_KEYS = ("imu_ori", "imu_acc", "imu_norm", "local_rot", "global_rot", "joint_pos")
 SPLITS = ("train", "val", "test")
 FPS = 60.0
@@ -85,7 +86,7 @@ def iter_sequences(folder: str | Path, split: str | None = None):
         for name in manifest["shards"].get(sp, []):
             shard = load_shard(Path(folder) / name)
             for i, (s, n) in enumerate(zip(shard["seq_start"], shard["seq_len"])):
-                seq = {k: shard[k][i] for k in SEQ_KEYS}
+                seq = {k: shard[k][i] for k in SEQ_KEYS if k in shard}
                 seq.update({k: shard[k][s:s + n] for k in FRAME_KEYS}, split=sp)
                 yield seq
 

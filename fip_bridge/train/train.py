@@ -28,15 +28,17 @@ import torch.distributed as dist
 from torch import Tensor
 
 from ..body import rotations as R
-from ..body.joints import LEAF_JOINTS, POSITION_JOINTS, REGRESSED_JOINTS
+from ..body.joints import LEAF_JOINTS, POSITION_JOINTS
 from ..model import FIP, save_checkpoint
 from ..model.stream import architecture
-from .shards import iter_sequences, read_manifest
+from .shards import read_manifest
+from .windows import WindowData, parse_weights
 
 _LEAF_ROWS = [POSITION_JOINTS.index(j) for j in LEAF_JOINTS]
 ABLATIONS = {  # name -> FIP constructor arguments (paper, Table 3)
     "none": {}, "no-shape": {"use_shape": False}, "mlp-ik": {"ik": "mlp"},
     "no-shared-integral": {"shared_integral": False},
+    "add-shape": {"shape_fusion": "add"},   # the measurement embedding summed, not concatenated
 }
 
 
@@ -57,76 +59,31 @@ class TrainConfig:
     checkpoint_every: int = 100  # steps
     max_minutes: float = 0.0     # stop (resumably) after this wall time; 0 = no limit
     threads: int = 0             # torch threads; 0 = torch's default
-
-
-# --- data -------------------------------------------------------------------------------
-
-class WindowData:
-    """A split held in memory as flat per-frame arrays plus per-sequence indices, with the
-    targets already in the root frame (so a training step is only slicing)."""
-
-    def __init__(self, folder: str | Path, split: str, max_sequences: int | None = None):
-        x, pos, rot, meas, skel, starts, lens = [], [], [], [], [], [], []
-        offset = 0
-        for k, seq in enumerate(iter_sequences(folder, split)):
-            if max_sequences is not None and k >= max_sequences:
-                break
-            g = R.quat_to_matrix(torch.as_tensor(seq["global_rot"]))          # (F, 24, 3, 3)
-            root_t = g[:, 0].transpose(-1, -2)
-            p = torch.as_tensor(seq["joint_pos"])
-            p = (root_t[:, None] @ (p - p[:, :1])[..., None])[..., 0]
-            x.append(torch.as_tensor(seq["imu_norm"]))
-            pos.append(p[:, list(POSITION_JOINTS)])
-            rot.append((root_t[:, None] @ g[:, list(REGRESSED_JOINTS)]).flatten(-2))
-            meas.append(torch.as_tensor(seq["measurements"]))
-            skel.append(torch.as_tensor(seq["skeleton"]).flatten())
-            starts.append(offset)
-            lens.append(len(p))
-            offset += len(p)
-        if not lens:
-            raise ValueError(f"{folder}: the {split!r} split is empty")
-        self.x = torch.cat(x).float()                 # (F, 5, 12)
-        self.pos = torch.cat(pos).float()             # (F, 19, 3)
-        self.rot = torch.cat(rot).float()             # (F, 15, 9)
-        self.meas = torch.stack(meas).float()         # (S, 4)
-        self.skel = torch.stack(skel).float()         # (S, 57)
-        self.starts = torch.tensor(starts)
-        self.lens = torch.tensor(lens)
-        self.frames = int(self.lens.sum())
-
-    def sample(self, n: int, window: int, gen: torch.Generator) -> dict[str, Tensor]:
-        """``n`` windows, sequences drawn in proportion to their usable length (short
-        sequences give one window of their own length, padded by repeating none: they are
-        only drawn for windows that fit)."""
-        usable = (self.lens - window + 1).clamp(min=0).float()
-        if usable.sum() == 0:
-            raise ValueError(f"no sequence has {window} frames; use a shorter --window")
-        seq = torch.multinomial(usable, n, replacement=True, generator=gen)
-        off = (torch.rand(n, generator=gen) * usable[seq]).long()
-        return self.windows(seq, off, window)
-
-    def windows(self, seq: Tensor, off: Tensor, window: int) -> dict[str, Tensor]:
-        idx = (self.starts[seq] + off)[:, None] + torch.arange(window)
-        rot = self.rot[idx]
-        return {"x": self.x[idx], "pos": self.pos[idx], "rot": rot,
-                "measurements": self.meas[seq], "skeleton": self.skel[seq],
-                "initial_pose": rot[:, 0].unflatten(-1, (3, 3))}
-
-    def fixed_windows(self, n: int, window: int, seed: int) -> dict[str, Tensor]:
-        """The same ``n`` windows every time (validation)."""
-        return self.sample(n, window, torch.Generator().manual_seed(seed))
+    # window draw shares per corpus family (the rest by frames): see train/windows.py
+    family_weights: str = "cmu=0.4,bandai=0.5,reactidle=0.1"
+    device: str = "cpu"          # "cuda" on a GPU machine (under torchrun: one GPU per rank)
+    amp: bool = False            # bfloat16 autocast (CUDA; on this CPU it is slower)
 
 
 # --- losses -----------------------------------------------------------------------------
 
+def _frames_mean(err: Tensor, mask: Tensor | None) -> Tensor:
+    """Mean of ``err (B, T, ...)`` over the real frames (``mask (B, T)``; None: all)."""
+    per_frame = err.flatten(2).mean(-1)
+    if mask is None:
+        return per_frame.mean()
+    m = mask.to(per_frame.dtype)
+    return (per_frame * m).sum() / m.sum().clamp(min=1)
+
+
 def losses(out: dict[str, Tensor], batch: dict[str, Tensor], position_weight: float) -> dict[str, Tensor]:
-    """Mean squared errors of every supervised output the model has; ``total`` weights
-    positions (metres) against rotation-matrix entries."""
-    pos = batch["pos"]
+    """Mean squared errors of every supervised output the model has, over a window's real
+    frames; ``total`` weights positions (metres) against rotation-matrix entries."""
+    pos, mask = batch["pos"], batch.get("mask")
     terms = {
-        "joints": (out["joint_positions"] - pos).pow(2).mean(),
-        "leaves": (out["leaf_positions"] - pos[:, :, _LEAF_ROWS]).pow(2).mean(),
-        "rotations": (out["global_rotations"].flatten(-2) - batch["rot"]).pow(2).mean(),
+        "joints": _frames_mean((out["joint_positions"] - pos).pow(2), mask),
+        "leaves": _frames_mean((out["leaf_positions"] - pos[:, :, _LEAF_ROWS]).pow(2), mask),
+        "rotations": _frames_mean((out["global_rotations"].flatten(-2) - batch["rot"]).pow(2), mask),
     }
     if "skeleton" in out:
         terms["skeleton"] = (out["skeleton"] - batch["skeleton"]).pow(2).mean()
@@ -146,9 +103,10 @@ def validate(model, val: dict[str, Tensor], position_weight: float) -> dict[str,
     out = model(val["x"], val["measurements"], val["initial_pose"])
     model.train(was)
     res = {f"val_{k}": float(v) for k, v in losses(out, val, position_weight).items()}
-    res["val_pos_cm"] = float((out["joint_positions"] - val["pos"]).norm(dim=-1).mean() * 100)
+    mask = val.get("mask")
+    res["val_pos_cm"] = float(_frames_mean((out["joint_positions"] - val["pos"]).norm(dim=-1), mask) * 100)
     ang = R.rotation_angle(out["global_rotations"], val["rot"].unflatten(-1, (3, 3)))
-    res["val_ang_deg"] = float(torch.rad2deg(ang).mean())
+    res["val_ang_deg"] = float(_frames_mean(torch.rad2deg(ang), mask))
     return res
 
 
@@ -190,12 +148,19 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     state_path, log_path = out.with_suffix(".train.pt"), out.with_suffix(".metrics.jsonl")
     torch.manual_seed(cfg.seed)
     manifest = read_manifest(data)
-    train_set = WindowData(data, "train", max_sequences)
+    shares = parse_weights(cfg.family_weights)
+    train_set = WindowData(data, "train", max_sequences, shares)
     val_split = "val" if manifest["shards"].get("val") else "train"
-    val_set = WindowData(data, val_split, max_sequences)
-    val = val_set.fixed_windows(cfg.val_windows, min(cfg.window, int(val_set.lens.max())), cfg.seed)
+    val_set = WindowData(data, val_split, max_sequences, shares)
+    device = torch.device(cfg.device)
+    if device.type == "cuda" and world > 1:
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", rank)))
+        torch.cuda.set_device(device)
+    val = {k: v.to(device) for k, v in val_set.fixed_windows(cfg.val_windows, cfg.window, cfg.seed).items()}
+    if rank == 0 and progress:
+        print(f"train: {train_set.frames:,} frames, window draws by family {train_set.family_shares()}")
 
-    model = build_model(cfg)
+    model = build_model(cfg).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     steps_per_epoch = max(1, train_set.frames // (cfg.batch * cfg.window * world))
@@ -214,7 +179,9 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
             gen.manual_seed(cfg.seed * 1000 + rank + 7919 * step)
         if json.loads(st["config"]) != asdict(cfg):
             print(f"note: resuming {state_path} with a changed configuration")
-    ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    ddp = (torch.nn.parallel.DistributedDataParallel(
+        model, device_ids=[device.index] if device.type == "cuda" else None)
+        if world > 1 else model)
     model.train()
 
     bar = None
@@ -241,9 +208,11 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     while step < total:
         for g in opt.param_groups:
             g["lr"] = _lr(cfg, step, total)
-        batch = train_set.sample(cfg.batch, cfg.window, gen)
-        terms = losses(ddp(batch["x"], batch["measurements"], batch["initial_pose"]), batch,
-                       cfg.position_weight)
+        batch = {k: v.to(device, non_blocking=True)
+                 for k, v in train_set.sample(cfg.batch, cfg.window, gen).items()}
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp):
+            out_b = ddp(batch["x"], batch["measurements"], batch["initial_pose"])
+        terms = losses({k: v.float() for k, v in out_b.items()}, batch, cfg.position_weight)
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip_grad)
@@ -255,7 +224,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         running["_n"] = n_run
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(loss=f"{float(terms['total']):.4f}")
+            bar.set_postfix(loss=f"{float(terms['total'].detach()):.4f}")
         epoch_end = step % steps_per_epoch == 0 or step == total
         timed_out = (cfg.max_minutes > 0 and time.monotonic() - t0 > cfg.max_minutes * 60) or (
             stop_after is not None and step - first >= stop_after)
