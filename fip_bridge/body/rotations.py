@@ -98,29 +98,54 @@ def matrix_to_quat(m: Tensor) -> Tensor:
 # -- numpy twins for the server's per-frame path (a few microseconds per call where torch
 # -- spends tens on op overhead); the same formulas, held to the torch ones by the tests
 
+def _quadratic_form() -> np.ndarray:
+    """(16, 9): a rotation matrix's entries as quadratic forms of (w, x, y, z), homogeneous
+    so that ``(q q^T).flat @ Q / |q|^2`` is the rotation of any non-zero ``q``."""
+    w, x, y, z = range(4)
+    terms = [{(w, w): 1, (x, x): 1, (y, y): -1, (z, z): -1}, {(x, y): 2, (w, z): -2}, {(x, z): 2, (w, y): 2},
+             {(x, y): 2, (w, z): 2}, {(w, w): 1, (x, x): -1, (y, y): 1, (z, z): -1}, {(y, z): 2, (w, x): -2},
+             {(x, z): 2, (w, y): -2}, {(y, z): 2, (w, x): 2}, {(w, w): 1, (x, x): -1, (y, y): -1, (z, z): 1}]
+    out = np.zeros((16, 9))
+    for col, t in enumerate(terms):
+        for (a, b), c in t.items():
+            out[4 * a + b, col] = c
+    return out
+
+
+_QUAD = _quadratic_form()
+
+
 def quat_to_matrix_np(q: np.ndarray) -> np.ndarray:
-    """:func:`quat_to_matrix` on numpy arrays (any float dtype, kept)."""
-    q = q / np.maximum(np.sqrt((q * q).sum(-1, keepdims=True)), _EPS)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
-    r = np.stack((1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
-                  2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
-                  2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)), axis=-1)
+    """:func:`quat_to_matrix` on numpy arrays (any float dtype, kept): one outer product and
+    one matmul; dividing by ``|q|^2`` stands for normalising ``q`` first."""
+    f = q.reshape(-1, 4)
+    r = (f[:, :, None] * f[:, None, :]).reshape(-1, 16) @ _QUAD.astype(f.dtype)
+    r /= (f * f).sum(-1, keepdims=True)
     return r.reshape(q.shape[:-1] + (3, 3))
 
 
+def _quat_pivots() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``V = m.flat @ M + c``: ``V[:4]`` = 4 w^2, 4 x^2, 4 y^2, 4 z^2 and ``V[4:]`` the six
+    off-diagonal sums and differences; ``ROWS[k]`` picks ``4 q_k q`` out of ``V``."""
+    m = np.zeros((9, 10))
+    m[[0, 4, 8], :4] = [[1, 1, -1, -1], [1, -1, 1, -1], [1, -1, -1, 1]]
+    for col, (i, j, sign) in enumerate(((7, 5, -1), (2, 6, -1), (3, 1, -1),     # a b c
+                                        (1, 3, 1), (2, 6, 1), (5, 7, 1)), 4):   # d e g
+        m[i, col], m[j, col] = 1, sign
+    rows = np.array([[0, 4, 5, 6], [4, 1, 7, 8], [5, 7, 2, 9], [6, 8, 9, 3]])
+    return m, np.r_[np.ones(4), np.zeros(6)], rows
+
+
+_PIVOT_M, _PIVOT_C, _PIVOT_ROWS = _quat_pivots()
+
+
 def matrix_to_quat_np(m: np.ndarray) -> np.ndarray:
-    """:func:`matrix_to_quat` on numpy arrays: the largest of the four pivots, ``w >= 0``."""
+    """:func:`matrix_to_quat` on numpy arrays: the largest of the four pivots, ``w >= 0``
+    (the pivot terms of all matrices are one matmul; row k of the pivot table is 4 q_k q)."""
     f = m.reshape(-1, 9)
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = f.T
-    t0, t1 = 1 + m00 + m11 + m22, 1 + m00 - m11 - m22   # 4 w^2, 4 x^2
-    t2, t3 = 1 - m00 + m11 - m22, 1 - m00 - m11 + m22   # 4 y^2, 4 z^2
-    a, b, c = m21 - m12, m02 - m20, m10 - m01
-    d, e, g = m01 + m10, m02 + m20, m12 + m21
-    # row k is 4 q_k q: take each matrix's row of the largest pivot, normalise it
-    cand = np.stack((t0, a, b, c, a, t1, d, e, b, d, t2, g, c, e, g, t3)).reshape(4, 4, -1)
-    best = np.stack((t0, t1, t2, t3)).argmax(0)
-    q = cand[best, :, np.arange(len(best))]              # (N, 4)
+    v = f @ _PIVOT_M.astype(f.dtype) + _PIVOT_C.astype(f.dtype)
+    best = v[:, :4].argmax(1)
+    q = v[np.arange(len(v))[:, None], _PIVOT_ROWS[best]]
     q = q / np.maximum(np.sqrt((q * q).sum(-1, keepdims=True)), _EPS)
     return np.where(q[:, :1] < 0, -q, q).reshape(m.shape[:-2] + (4,))
 

@@ -45,6 +45,9 @@ def add_arguments(p) -> None:
     p.add_argument("--threads", type=int, default=1, help="the server's torch threads")
     p.add_argument("--runner", choices=["auto", "onnx", "fast", "eager"], default="auto",
                    help="the server's model step (see fip-bridge serve --help)")
+    p.add_argument("--stalled-client", action="store_true",
+                   help="also measure each row with a second client that never reads (tiny "
+                   "receive window, positions subscribed): how far it moves the first's p99")
     p.add_argument("--json", action="store_true")
 
 
@@ -77,8 +80,27 @@ def _config(n: int, ws_port: int, udp_port: int, path: Path) -> None:
     path.write_text("\n".join(lines))
 
 
+def _stalled_client(port: int) -> socket.socket:
+    """A WebSocket client that subscribes to frames with positions and never reads: a 2 KiB
+    receive window, so the server's send to it backs up within a few frames."""
+    import base64
+    import os as _os
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
+    s.connect(("127.0.0.1", port))
+    key = base64.b64encode(_os.urandom(16)).decode()
+    s.sendall((f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+               f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+               "Sec-WebSocket-Version: 13\r\n\r\n").encode())
+    import msgpack
+    body = msgpack.packb({"type": "subscribe", "id": 1, "positions": True})
+    mask = _os.urandom(4)
+    s.sendall(bytes([0x82, 0x80 | len(body)]) + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(body)))
+    return s
+
+
 async def _measure(n: int, ckpt: str, seconds: float, threads: int, tmp: Path,
-                   runner: str = "auto") -> dict:
+                   runner: str = "auto", stalled: bool = False) -> dict:
     from websockets.asyncio.client import connect
     import msgpack
     ws_port, udp_port = _free_port(), _free_port(socket.SOCK_DGRAM)
@@ -103,6 +125,7 @@ async def _measure(n: int, ckpt: str, seconds: float, threads: int, tmp: Path,
                     raise RuntimeError("server did not start") from None
                 await asyncio.sleep(0.2)
         await ws.recv()  # hello
+        stall = _stalled_client(ws_port) if stalled else None
         got: list[tuple[float, int, int, int]] = []  # (received, performer, t_us, latency_us)
         stop = asyncio.Event()
 
@@ -132,6 +155,8 @@ async def _measure(n: int, ckpt: str, seconds: float, threads: int, tmp: Path,
         await ws.close()
         task.cancel()
         await asyncio.gather(task, return_exceptions=True)
+        if stall is not None:
+            stall.close()
     finally:
         proc.terminate()
         try:
@@ -151,7 +176,7 @@ async def _measure(n: int, ckpt: str, seconds: float, threads: int, tmp: Path,
     dur = max(t_end - t_start, 1e-6)
     fps = len(window) / n / dur
     ms = lambda a, q: round(float(np.percentile(a, q)) * 1e3, 3) if len(a) else None
-    return {"performers": n, "fps_per_performer": round(fps, 2), "frames": len(window),
+    return {"performers": n, "stalled_client": stalled, "fps_per_performer": round(fps, 2), "frames": len(window),
             "e2e_ms_median": ms(e2e, 50), "e2e_ms_p99": ms(e2e, 99),
             "server_ms_median": ms(server, 50), "server_ms_p99": ms(server, 99),
             "stages": _stages(profile, t_start, t_end)}
@@ -214,6 +239,19 @@ def run(args) -> int:
             if not args.json:
                 print(_row(row), flush=True)
                 print(_stage_row(row), flush=True)
+        stalls = []
+        if args.stalled_client:
+            for row in table:
+                r = asyncio.run(_measure(row["performers"], ckpt, args.seconds, args.threads, tmp,
+                                         args.runner, stalled=True))
+                d = {"performers": row["performers"], "with": r,
+                     "server_p99_delta_ms": _delta(r, row, "server_ms_p99"),
+                     "e2e_p99_delta_ms": _delta(r, row, "e2e_ms_p99")}
+                stalls.append(d)
+                if not args.json:
+                    print(f"{row['performers']:4d} performers, one client never reading: "
+                          f"{_row(r)[18:]}; p99 moved by {d['e2e_p99_delta_ms']} ms (e2e), "
+                          f"{d['server_p99_delta_ms']} ms (server)", flush=True)
         sustained, tried = 0, []
         n = 16
         while n <= args.max_performers:
@@ -228,11 +266,11 @@ def run(args) -> int:
             sustained = n
             n += 16
     out = {"machine": machine, "model": model, "threads": args.threads, "runner": args.runner,
-           "latency": table,
+           "latency": table, "stalled_client": stalls,
            "capacity": tried, "max_performers_at_60hz": sustained,
            "targets": {"server_ms_median_1_performer": 1.0, "server_ms_p99_1_performer": 2.0,
                        "e2e_minus_server_ms_1_performer": 0.3, "server_ms_p99_32_performers": 6.0,
-                       "performers_at_60hz": 64}}
+                       "performers_at_60hz": 64, "stalled_client_p99_delta_ms": 0.5}}
     if args.json:
         print(json.dumps(out, indent=2))
     else:
@@ -241,6 +279,10 @@ def run(args) -> int:
               f"model: {model}; runner {args.runner}; torch threads {args.threads}")
         print(f"most performers sustained at 60 Hz: {sustained} (searched in steps of 16)")
     return 0
+
+
+def _delta(a: dict, b: dict, key: str):
+    return None if a[key] is None or b[key] is None else round(a[key] - b[key], 3)
 
 
 def _stage_row(r: dict) -> str:

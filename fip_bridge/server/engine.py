@@ -52,12 +52,14 @@ _BITS = 1 << np.arange(6)
 
 
 def _world_source() -> np.ndarray:
-    """Per joint, its rotation's index into ``[identity, the model's 15 globals]``: joints the
-    model does not estimate (local identity) turn with their parent."""
-    reg = {j: i + 1 for i, j in enumerate(REGRESSED_JOINTS)}
-    src = [0] * NUM_JOINTS
+    """Per joint, its rotation's index into the model's 15 root-frame globals: joints the
+    model does not estimate (local identity) turn with their parent; -1: the root's own
+    (identity: the world rotation is the pelvis sensor's)."""
+    reg = {j: i for i, j in enumerate(REGRESSED_JOINTS)}
+    src = [-1] * NUM_JOINTS
     for j in range(1, NUM_JOINTS):
         src[j] = src[PARENTS[j]] if j in IGNORED_JOINTS else reg[j]
+    assert all(s >= 0 for s in src[1:]), "every joint but the root hangs from an estimated one"
     return np.array(src)
 
 
@@ -371,17 +373,15 @@ class Engine:
     def _kinematics(self, root_ori, glob, local, root):
         """World rotations (``R_root G``, unestimated joints turning with their parent),
         positions down the chains, quaternions of both, and which rows are usable."""
-        b = len(root_ori)
-        g = np.concatenate((np.broadcast_to(np.eye(3, dtype=np.float32), (b, 1, 3, 3)), glob), 1)
-        world = root_ori[:, None] @ g[:, _SRC]
+        world = root_ori[:, None] @ glob[:, _SRC]
+        world[:, 0] = root_ori
         pos = joint_positions_np(world, self.offsets, root)
         local = local.copy()
         local[:, 0] = root_ori
         quats = R.matrix_to_quat_np(np.stack((local, world)))
-        # one check for the whole batch: finite everywhere, unit quaternions
-        norm2 = (quats.astype(np.float64) ** 2).sum(-1)
-        good = (np.isfinite(pos).all(axis=(1, 2)) & np.isfinite(norm2).all(axis=(0, 2))
-                & (np.abs(norm2 - 1.0) < 1e-3).all(axis=(0, 2)))
+        # one check for the whole batch: finite positions, unit quaternions (NaN fails it)
+        good = (np.abs((quats * quats).sum(-1) - 1.0) < 1e-3).all(axis=(0, 2))
+        good &= np.isfinite(pos).all(axis=(1, 2))
         return quats[0], quats[1], pos, good
 
     def _poses(self, now, lq, gq, pos, good, state) -> list[PerformerPose]:

@@ -1,0 +1,37 @@
+"""``fip-bridge bench server`` end to end: a real server process, real UDP sensors from
+another process, real WebSocket clients; the JSON carries the per-stage breakdown, and a
+client that never reads (tiny receive window, positions subscribed) does not cost the other
+client its frames. The latency numbers themselves are the benchmark's to report (README
+"Measured"), not this test's to time."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from fip_bridge.server.profile import STAGES
+from server_fixtures import make_checkpoint
+
+
+def test_bench_server_reports_stages_and_survives_a_stalled_client(tmp_path):
+    ckpt = make_checkpoint(tmp_path / "random.pt")
+    r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", "bench", "server", "--json",
+                        "--checkpoint", str(ckpt), "--runner", "fast", "--performers", "2",
+                        "--max-performers", "0", "--seconds", "2", "--stalled-client"],
+                       capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    (row,) = out["latency"]
+    assert row["performers"] == 2 and row["frames"] > 150 and row["fps_per_performer"] > 50
+    st = row["stages"]
+    assert st["frames"] > 75 and set(STAGES) <= set(st)
+    assert st["model"]["median_ms"] > 0 and st["total"]["median_ms"] >= st["model"]["median_ms"]
+    assert 0 < row["server_ms_median"] <= row["e2e_ms_median"]
+    (stall,) = out["stalled_client"]
+    with_stalled = stall["with"]
+    assert with_stalled["stalled_client"] is True
+    # every frame still reached the reading client at the model rate
+    assert with_stalled["fps_per_performer"] > 50 and with_stalled["frames"] > 150
+    assert isinstance(stall["e2e_p99_delta_ms"], float)
+    assert out["targets"]["stalled_client_p99_delta_ms"] == 0.5
