@@ -40,7 +40,8 @@ class InputsOutputs:
                 raise
             except Exception as e:
                 self.stats["input_errors"] += 1
-                self._ratelog(f"input:{d['name']}", "input %s failed: %s (retrying)", d["name"], e)
+                self._ratelog(f"input:{d['name']}", "input %s failed: %s (retrying)", d["name"],
+                              _why(d, e))
                 await asyncio.sleep(1.0)
 
     def _assigning(self, d: dict, parsers: list):
@@ -165,6 +166,17 @@ class InputsOutputs:
             ids = self.engine.unrouted_devices()
             self._ratelog("unrouted", "%d samples from sensors no performer maps (e.g. %s): add "
                           "them to a performer's sites", unrouted, ", ".join(ids))
+
+
+def _why(d: dict, e: Exception) -> str:
+    """An input's failure in words that say what to do."""
+    import errno
+    if isinstance(e, OSError) and e.errno == errno.EADDRINUSE:
+        return (f"UDP port {d.get('port')} is in use (SlimeVR-Server, another fip-bridge?); "
+                f"close that program or give this input another port=")
+    if isinstance(e, OSError) and e.errno == errno.EADDRNOTAVAIL:
+        return f"{d.get('host')} is not an address of this machine; use host=0.0.0.0"
+    return str(e) or type(e).__name__
 
 
 def _announced(parsers: list, device: str) -> tuple[str | None, str]:
