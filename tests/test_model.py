@@ -137,3 +137,25 @@ def test_gradients_reach_every_parameter():
     missing = [n for n, p in model.named_parameters()
                if p.grad is None or not torch.isfinite(p.grad).all() or p.grad.abs().sum() == 0]
     assert not missing
+
+
+def test_mlp_ik_ablation_matches_the_tree_solvers_size():
+    from fip_bridge.model.fip import MLPIKSolver, TreeIKSolver
+    tree = sum(p.numel() for p in TreeIKSolver().parameters())
+    flat = sum(p.numel() for p in MLPIKSolver().parameters())
+    assert abs(flat - tree) / tree < 0.01, (flat, tree)
+
+
+def test_body_measurements_change_the_pose_through_the_concatenated_embedding():
+    """The measurement embedding enters the half-body regressors' data embedding (paper):
+    a different body changes the joints even with the skeleton held fixed."""
+    torch.manual_seed(0)
+    model = FIP().eval()
+    assert model.upper.data_embedding[0].in_features == 3 * 12 + 128
+    assert model.lower.data_embedding[0].in_features == 2 * 12 + 128
+    x = torch.randn(1, 5, 5, 12)
+    ctx = model.encode(torch.tensor([[0.0, 1.75, 0.55, 0.85]]), torch.eye(3).expand(1, 15, 3, 3))
+    a, _ = model.frames(x, ctx)
+    ctx2 = dict(ctx, code=model.tpose.body_code(torch.tensor([[1.0, 1.55, 0.48, 0.75]])))
+    b, _ = model.frames(x, ctx2)
+    assert (a["joint_positions"] - b["joint_positions"]).abs().max() > 1e-4

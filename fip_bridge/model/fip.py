@@ -215,11 +215,13 @@ class TreeIKSolver(nn.Module):
 
 
 class MLPIKSolver(nn.Module):
-    """Ablation: one flat MLP instead of the tree, same inputs and outputs."""
+    """Ablation: one flat MLP instead of the tree, same inputs and outputs, and as wide as
+    it takes to have the tree solver's parameter count (hidden 538: 134.5 k parameters
+    each), so the comparison is of structure, not size."""
 
-    def __init__(self):
+    def __init__(self, hidden: int = 538):
         super().__init__()
-        self.net = mlp(_ALL_IN, 128, 6 * len(REGRESSED_JOINTS))
+        self.net = mlp(_ALL_IN, hidden, 6 * len(REGRESSED_JOINTS))
 
     def forward(self, h0: Tensor, joints: Tensor, rotations: Tensor) -> Tensor:
         return _to_regressed_order((REGRESSED_JOINTS,), self.net(_ik_inputs(h0, joints, rotations)[1]))
