@@ -26,6 +26,7 @@ namespace FipBridge.Unity.Editor
             if (!Application.isPlaying) return;
             EditorGUILayout.Space();
             EditorGUILayout.LabelField("Receiving", a.Receiving ? "yes, seq " + a.LastSeq + FlagText(a.LastFlags) : "no");
+            if (!string.IsNullOrEmpty(a.BonesSummary)) EditorGUILayout.LabelField("Rig", a.BonesSummary);
             EditorGUILayout.BeginHorizontal();
             if (GUILayout.Button("Calibrate")) a.Calibrate();
             if (GUILayout.Button("Yaw reset")) a.YawReset();

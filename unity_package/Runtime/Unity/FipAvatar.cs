@@ -52,6 +52,10 @@ namespace FipBridge.Unity
         readonly Quat[] _local = new Quat[Protocol.NumJoints];
         readonly RetargetOptions _options = new RetargetOptions();
 
+        /// <summary>After Setup: how many bones were found, and which missing ones are virtual
+        /// joints (their children placed through them), for the inspector.</summary>
+        public string BonesSummary { get; private set; }
+
         /// <summary>True while frames for this performer arrive.</summary>
         public bool Receiving { get; private set; }
         public long LastSeq { get; private set; }
@@ -110,6 +114,10 @@ namespace FipBridge.Unity
                 return false;
             }
             _retargeter = new Retargeter(new UnityRigTransform(transform), bones);
+            var virtualJoints = new System.Text.StringBuilder();
+            for (int j = 0; j < Protocol.NumJoints; j++)
+                if (_retargeter.IsVirtual(j)) virtualJoints.Append(virtualJoints.Length > 0 ? ", " : "").Append(Protocol.HumanoidBones[j]);
+            BonesSummary = _retargeter.BoneCount + " of 22 bones" + (virtualJoints.Length > 0 ? "; placed through virtual joints: " + virtualJoints : "");
             CaptureRestPose();
             return true;
         }
