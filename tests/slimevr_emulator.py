@@ -65,6 +65,15 @@ def state(k: int, t: float):
     return q, acc_world, quat_rotate(inv, acc_world)
 
 
+def sequence_state(k: int, t: float, delay: float, window: float):
+    """``--sequence``: tracker k lies still except in its own window, [delay + k window,
+    delay + (k + 1) window), where it turns about its Z by 0.8 sin(2 pi u) rad (u the
+    fraction of the window gone): one sensor at a time, for interactive assignment."""
+    u = (t - delay - k * window) / window
+    ang = 0.8 * math.sin(2 * math.pi * u) if 0.0 <= u < 1.0 else 0.0
+    return (0.0, 0.0, math.sin(ang / 2), math.cos(ang / 2)), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+
+
 def wire_acceleration(acc_sensor, protocol: int):
     """What the firmware puts on the wire: protocol < 22 turns it +90 deg about Z."""
     x, y, z = acc_sensor
@@ -99,7 +108,9 @@ def bundle(number: int, bodies) -> bytes:
 
 
 class Tracker:
-    def __init__(self, k: int, server, protocol: int, bundles: bool, position: str | None):
+    def __init__(self, k: int, server, protocol: int, bundles: bool, position: str | None,
+                 sequence: tuple[float, float] | None = None):
+        self.sequence = sequence
         self.k, self.server, self.protocol = k, server, protocol
         self.want_bundles, self.bundles = bundles and protocol >= 22, False
         self.position = position
@@ -142,7 +153,8 @@ class Tracker:
         if not self.connected:
             self.send(handshake(0, self.mac, self.protocol, f"0.{self.protocol - 14}.0-emu"))
             return
-        q, _, acc = state(self.k, t)
+        q, _, acc = (state(self.k, t) if self.sequence is None
+                     else sequence_state(self.k, t, *self.sequence))
         bodies = (rotation_body(0, q), acceleration_body(0, wire_acceleration(acc, self.protocol)))
         if self.bundles:
             self.send(bundle(self.next(), bodies))
@@ -158,12 +170,15 @@ def main() -> None:
     ap.add_argument("--trackers", type=int, default=6)
     ap.add_argument("--no-bundles", action="store_true")
     ap.add_argument("--no-positions", action="store_true", help="announce no body position")
+    ap.add_argument("--sequence", type=float, nargs=2, metavar=("DELAY", "WINDOW"),
+                    help="move one tracker at a time (tracker k in [DELAY + k WINDOW, +WINDOW))")
     ap.add_argument("--rate", type=float, default=60.0)
     ap.add_argument("--seconds", type=float, default=10.0)
     args = ap.parse_args()
     host, _, port = args.server.rpartition(":")
     trackers = [Tracker(k, (host, int(port)), args.protocol, not args.no_bundles,
-                        None if args.no_positions else ORDER[k % len(ORDER)])
+                        None if args.no_positions else ORDER[k % len(ORDER)],
+                        tuple(args.sequence) if args.sequence else None)
                 for k in range(args.trackers)]
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))   # say how it went when stopped
     t0, n = time.monotonic(), 0

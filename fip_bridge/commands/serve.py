@@ -30,6 +30,10 @@ def add_serve_arguments(p) -> None:
                    help="performer 0's body: sex (0 male, 1 female) and lengths in metres")
     p.add_argument("--calibrate", action="store_true", help="calibrate performer 0 at start "
                    "(3 s countdown, then hold a T-pose for 3 s)")
+    p.add_argument("--assign", type=int, nargs="?", const=0, metavar="PERFORMER",
+                   help="place sensors interactively: for each site of the performer (default "
+                   "0) no sensor streams to, 'move the sensor on your left forearm now'; the "
+                   "result is written to --config (or a new performers.toml)")
     p.add_argument("--threads", type=int, default=1, help="torch threads for inference")
     p.add_argument("--runner", choices=["auto", "onnx", "fast", "eager"], default="auto",
                    help="the model's step: onnx (ONNX Runtime), fast (refactored torch, same "
@@ -111,9 +115,16 @@ def _run(args) -> int:
     logging.getLogger("websockets").setLevel(logging.WARNING)  # not a line per connection
     cfg, stream = server_setup(args)
     cmds = [Calibrate(cfg.performers[0].id)] if args.calibrate else []
+    if args.assign is not None and cfg.performer(args.assign) is None:
+        raise SystemExit(f"fip-bridge: error: --assign {args.assign}: no such performer")
+
+    def started(server) -> None:
+        print_endpoints(server)
+        if args.assign is not None:
+            server.start_assignment(args.assign, args.config)
     try:
         asyncio.run(run_server(cfg, stream, args.seconds, getattr(args, "record", None),
-                               on_started=print_endpoints, commands=cmds))
+                               on_started=started, commands=cmds))
     except OSError as e:
         where = f"{cfg.host}:{cfg.port}"
         if e.errno == errno.EADDRINUSE:

@@ -69,8 +69,76 @@ class InputsOutputs:
                         self.engine.forget_route(s.input, s.device)
                     if line:
                         (log.info if changed else log.warning)("%s", line)
+            if getattr(self, "_assign_req", None) is not None:
+                self._assign_step(samples)
             self._on_samples(samples)
         return on_samples
+
+    # -- interactive site assignment (assign.AssignSession) ---------------------------------
+
+    def start_assignment(self, pid: int, path: str | None, listen_s: float = 2.0) -> None:
+        """Ask for each of performer ``pid``'s sites that no sensor streams to, after
+        ``listen_s`` of listening (zero-config placement first); write the result to ``path``."""
+        if self.cfg.performer(pid) is None:
+            raise ValueError(f"--assign: no performer {pid}")
+        self._assign_req = (pid, path, self.clock() + listen_s)
+        self._session = None
+        log.info("performer %d: assigning sites in %.0f s: have every sensor switched on and "
+                 "still", pid, listen_s)
+
+    def _assign_step(self, samples) -> None:
+        from .assign import AssignSession
+        pid, path, at = self._assign_req
+        now = self.clock()
+        if self._session is None:
+            if now < at:
+                return
+            st = next(x for x in self.engine.status(now, 0.0, 0.0) if x["performer"] == pid)
+            missing = [s.site for s in st["sites"] if s.state == "missing"]
+            if not missing:
+                log.info("performer %d: every site has a sensor; nothing to assign", pid)
+                self._assign_req = None
+                return
+            self._session = AssignSession(pid, missing, now)
+        sess, lines = self._session, []
+        for s in samples:
+            if self.assigner.decided.get((s.input, s.device)) == "":
+                lines += sess.push(s.input, s.device, s.quat, now)
+        lines += sess.poll(now)
+        for ln in lines:
+            log.info("%s", ln)
+        for site, key in sess.results.items():
+            if self.assigner.decided.get(key) == "":
+                self.assigner.place(pid, key, site)
+                self.engine.forget_route(*key)
+        if sess.finished:
+            self._assign_req = None
+            self._write_sites(pid, path)
+
+    def _write_sites(self, pid: int, path: str | None) -> None:
+        from pathlib import Path
+
+        from .assign import site_line, with_sites
+        from .config import ConfigError, from_dict
+        import tomllib
+        p = self.cfg.performer(pid)
+        entries = self.assigner.entries(pid)
+        target = Path(path) if path else Path("performers.toml")
+        pasted = "; ".join(site_line(*k, v) for k, v in entries.items())
+        if not path and target.exists():
+            log.warning("performer %d: not written (performers.toml exists; pass --config "
+                        "performers.toml to update it); the lines: %s", pid, pasted)
+            return
+        try:
+            text = target.read_text() if target.exists() else ""
+            new = with_sites(text, pid, {f"{i}:{d}": s for (i, d), s in entries.items()},
+                             p.name, p.measurements)
+            from_dict(tomllib.loads(new))   # never write a file the server would refuse
+            target.write_text(new)
+            log.info("performer %d: sites written to %s (%s)", pid, target, pasted)
+        except (OSError, ValueError, tomllib.TOMLDecodeError, ConfigError) as e:
+            log.warning("performer %d: could not write %s (%s); the lines: %s", pid, target,
+                        e, pasted)
 
     def _on_input_commands(self, input_name: str, commands) -> None:
         """Commands from an input (OSC ``/fip/<performer>/calibrate``, ``.../yaw_reset``): the
