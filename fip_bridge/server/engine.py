@@ -227,12 +227,19 @@ class Engine:
     # -- pacing -------------------------------------------------------------------------
 
     def _all_fresh(self, now: float) -> bool:
+        """Every streaming site of every active performer has a new sample, and they belong
+        to one burst: a frame's samples all arrived within half a period. (Stepping inline
+        at the first sample of the next burst, with the rest of the batch a period old,
+        would otherwise lock the steps onto the wrong phase, a period late for all but one.)"""
         active = self._seen == ALL_SITES
         if not active.any():
             return False
         live = (now - self._arrival) <= self._stale_after
         need = (live * _BITS).sum(-1)
-        return bool(((self._fresh & need) == need)[active].all() and (need[active] > 0).all())
+        if not (((self._fresh & need) == need)[active].all() and (need[active] > 0).all()):
+            return False
+        t = self._arrival[active][live[active]]
+        return bool(t.max() - t.min() <= self.period / 2)
 
     def due(self, now: float) -> bool:
         if self.next_t is None:
