@@ -13,6 +13,8 @@ def register(sub) -> None:
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8765)
     p.add_argument("--token")
+    p.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                   help="also accept WebSockets from pages of this origin (repeatable)")
     p.add_argument("--vmc", default="127.0.0.1:39539", help="VMC receiver HOST:PORT ('off': none)")
     p.add_argument("--translation", action="store_true", help="gait-based root translation")
     p.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
@@ -22,7 +24,8 @@ def register(sub) -> None:
 
 
 def demo_config(args):
-    from ..server.config import PerformerConfig, ServerConfig, check_measurements, default_sites
+    from ..server.config import (PerformerConfig, ServerConfig, check_measurements, check_server,
+                                 default_sites)
     from ..server.demo_clip import DEMO_PATH
     from ..server.recording import read_header
     path = args.recording or str(DEMO_PATH)
@@ -31,9 +34,11 @@ def demo_config(args):
     meas = dict(zip(("sex", "height", "arm", "leg"), perf["measurements"]))
     cfg = ServerConfig(host=args.host, port=args.port, token=args.token,
                        translation=args.translation, calibration_dir="",
+                       allow_origins=list(getattr(args, "allow_origin", None) or []),
                        performers=[PerformerConfig(0, perf["name"], check_measurements(meas),
                                                    default_sites(0))],
                        inputs=[{"type": "replay", "name": "replay", "path": path, "loop": True}])
+    check_server(cfg, "--")
     if args.vmc != "off":
         host, _, port = args.vmc.rpartition(":")
         cfg.outputs.append({"type": "vmc", "name": "vmc", "host": host or "127.0.0.1",

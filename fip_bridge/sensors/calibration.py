@@ -28,6 +28,8 @@ from __future__ import annotations
 import json
 import math
 from enum import StrEnum
+import re
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -37,6 +39,10 @@ from ..body.joints import NUM_SENSORS, REGRESSED_JOINTS, ROOT_SENSOR, SENSOR_IND
 
 Tensor = torch.Tensor
 FORMAT = "fip_bridge.calibration/1"
+MAX_FILE_BYTES = 64 * 1024     # a saved calibration is ~2 KB
+MAX_JSON_DEPTH = 8             # it nests 4 deep (sensor2bone)
+MAX_ACC_OFFSET = 49.0          # m/s^2 (5 g): a bias beyond this is a broken sensor or file
+_JSON_NESTING = re.compile(r'[\[\]{}"\\]')
 POSES = ("tpose", "npose")
 _DT = torch.float64  # calibration maths in double; apply() returns the input's precision
 
@@ -123,7 +129,9 @@ class Calibration:
             if (m @ m.transpose(-1, -2) - eye).abs().max() > 1e-4 or (torch.det(m) < 0).any():
                 raise ValueError(f"calibration {name} is not a rotation")
             setattr(self, name, R.orthonormalize(m))  # remove float noise from a saved file
-        if self.pose not in POSES:
+        if float(self.acc_offset.abs().max()) > MAX_ACC_OFFSET:
+            raise ValueError(f"calibration acc_offset beyond {MAX_ACC_OFFSET:g} m/s^2")
+        if not isinstance(self.pose, str) or self.pose not in POSES:
             raise ValueError(f"calibration pose must be one of {POSES}, got {self.pose!r}")
 
     def _terms(self, dtype, device):
@@ -163,14 +171,68 @@ class Calibration:
 
     @classmethod
     def from_json(cls, text: str) -> "Calibration":
-        """Parse a saved calibration; ValueError on anything but a valid one."""
+        """Parse a saved calibration; ValueError on anything but a valid one: at most
+        ``MAX_FILE_BYTES`` and ``MAX_JSON_DEPTH`` deep (checked before parsing, so a hostile
+        file cannot exhaust the stack), every value a finite number of the right shape."""
+        if len(text) > MAX_FILE_BYTES:
+            raise ValueError(f"bad calibration file: larger than {MAX_FILE_BYTES} bytes")
+        if _json_depth(text) > MAX_JSON_DEPTH:
+            raise ValueError(f"bad calibration file: nested deeper than {MAX_JSON_DEPTH}")
         try:
             d = json.loads(text)
-            if d.get("format") != FORMAT:
-                raise ValueError(f"not a {FORMAT} file (format {d.get('format')!r})")
-            return cls(d["world2body"], d["sensor2bone"], d["acc_offset"], d.get("pose", "tpose"))
-        except (KeyError, TypeError, AttributeError, json.JSONDecodeError) as e:
-            raise ValueError(f"bad calibration file: {e}") from e
+        except json.JSONDecodeError as e:
+            raise ValueError(f"bad calibration file: {e}") from None
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            got = d.get("format") if isinstance(d, dict) else type(d).__name__
+            raise ValueError(f"not a {FORMAT} file (format {got!r})")
+        shapes = {"world2body": (3, 3), "sensor2bone": (NUM_SENSORS, 3, 3),
+                  "acc_offset": (NUM_SENSORS, 3)}
+        for name, shape in shapes.items():
+            if name not in d or not _numbers(d[name], shape):
+                raise ValueError(f"bad calibration file: {name} must be {shape} finite numbers")
+        return cls(d["world2body"], d["sensor2bone"], d["acc_offset"], d.get("pose", "tpose"))
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Calibration":
+        """A calibration file (OSError, or ValueError for one that is not valid), reading no
+        more than ``MAX_FILE_BYTES`` + 1 bytes of it."""
+        with open(path, "rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
+        if len(data) > MAX_FILE_BYTES:
+            raise ValueError(f"bad calibration file: larger than {MAX_FILE_BYTES} bytes")
+        return cls.from_json(data.decode("utf-8"))
+
+
+def _json_depth(text: str) -> int:
+    """The deepest bracket nesting in a JSON text, strings skipped, without parsing it."""
+    depth = deepest = 0
+    in_str = escaped = False
+    for m in _JSON_NESTING.finditer(text):
+        c = m.group()
+        if in_str:
+            if escaped:
+                escaped = False
+            elif c == "\\":
+                escaped = text[m.end():m.end() + 1] in ('"', "\\")  # the next match is escaped
+            elif c == '"':
+                in_str = False
+        elif c == '"':
+            in_str = True
+        elif c in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif c in "]}":
+            depth -= 1
+    return deepest
+
+
+def _numbers(v, shape: tuple[int, ...]) -> bool:
+    """``v`` is nested lists of exactly ``shape``, every leaf a finite int or float."""
+    if not shape:
+        return (isinstance(v, (int, float)) and not isinstance(v, bool)
+                and math.isfinite(v))
+    return (isinstance(v, list) and len(v) == shape[0]
+            and all(_numbers(x, shape[1:]) for x in v))
 
 
 def apply_many(calibrations: list[Calibration], ori, acc) -> tuple[Tensor, Tensor]:
@@ -299,6 +361,11 @@ class Calibrator:
         w = _yaw_matrix(-heading(implied_body))
         s = (w @ mean_rot).transpose(-1, -2) @ g
         offset = (self._sum_acc / self._n) @ w.T
+        if float(offset.abs().max()) > MAX_ACC_OFFSET:  # a Calibration would refuse it
+            self.state = CalibrationState.FAILED
+            self.reason = (f"acceleration offset {float(offset.abs().max()):.0f} m/s^2 (limit "
+                           f"{MAX_ACC_OFFSET:g}): does the input include gravity?")
+            return self.state
         self.result = Calibration(w, s, offset, self.pose)
         self.state = CalibrationState.DONE
         return self.state

@@ -10,11 +10,15 @@ so a recording replays exactly (``offline.run_offline``). ``engine.profile`` tim
 stage; with ``FIP_BRIDGE_PROFILE=FILE`` the server writes it there every second
 (``bench server`` reads it).
 
-Each WebSocket client has a bounded queue (``ServerConfig.queue``); when it is full the
-oldest ``frame`` is dropped (never hello, ack, error, calibration), so a slow client loses
-frames and never delays the others. Client messages are capped at 64 KiB (websockets closes
-with 1009 beyond), the number of clients too, and a token, when set, is checked at the
-handshake (HTTP 401). The browser viewer is served on the same port.
+Each WebSocket client has a bounded queue (``clients.Client``): frames beyond
+``ServerConfig.queue`` drop the oldest, ``performers``/``status`` coalesce, replies are
+capped; a client that takes nothing off it for ``STALL_S`` is disconnected, so a slow client
+loses frames and never delays the others. Client messages are capped at 64 KiB (websockets
+closes with 1009 beyond) and by a per-client message and byte rate (an error, then close
+1008); the loop takes one message per turn, so a flood cannot hold it. At the handshake: the
+``Origin`` policy (HTTP 403: no Origin, the server's own pages and ``allow_origins`` only, so
+a web page cannot drive the server), the token when set (401), the number of clients (503).
+The browser viewer is served on the same port.
 """
 
 from __future__ import annotations
@@ -34,7 +38,8 @@ from websockets.exceptions import ConnectionClosed
 from ..outputs import protocol as proto
 from ..outputs.frame_codec import FrameEncoder, finish
 from ..sensors.calibration import Calibration
-from .clients import Client, RateLog, viewer_response
+from .clients import (BYTE_RATE, MSG_RATE, STALL_S, Client, RateLog, origin_allowed,
+                      route_pythonosc_logs, viewer_response)
 from .config import ServerConfig
 from .engine import Engine, EngineError
 from .events import Calibrated, CalibrationProgress, PerformersChanged
@@ -66,7 +71,8 @@ class Server(InputsOutputs):
         self.outputs: list[tuple[dict, object]] = []
         self.stats = {"frames": 0, "steps": 0, "clients_total": 0, "refused": 0,
                       "bad_messages": 0, "input_errors": 0, "step_ms_max": 0.0,
-                      "input_commands": 0, "bad_commands": 0}
+                      "input_commands": 0, "bad_commands": 0, "refused_origin": 0,
+                      "rate_limited": 0, "stalled": 0}
         self.step_times: deque[float] = deque(maxlen=120)   # seconds per step, the last 2 s (status)
         self.latencies: deque[int] = deque(maxlen=120)
         self._encoder = FrameEncoder()
@@ -91,7 +97,7 @@ class Server(InputsOutputs):
             path = self._cal_path(p.id)
             if path is not None and path.is_file():
                 try:
-                    out[p.id] = Calibration.from_json(path.read_text())
+                    out[p.id] = Calibration.load(path)  # bounded, validated
                     log.info("performer %d: calibration loaded from %s", p.id, path)
                 except (OSError, ValueError) as e:
                     log.warning("performer %d: ignoring %s: %s", p.id, path, e)
@@ -112,6 +118,7 @@ class Server(InputsOutputs):
     # -- life cycle ------------------------------------------------------------------------
 
     async def start(self) -> None:
+        route_pythonosc_logs(self._ratelog)  # its root-logger warnings: rate-limited, ours
         if self.recording_path is not None:
             from .recording import RecordingWriter
             from .recording import engine_header
@@ -119,7 +126,7 @@ class Server(InputsOutputs):
         # A small write buffer: backpressure reaches the client's own queue (which drops old
         # frames) quickly, instead of stale frames piling up in the socket's buffer.
         self._ws = await serve(self._handler, self.cfg.host, self.cfg.port, max_size=MAX_MESSAGE,
-                               max_queue=16, write_limit=WRITE_LIMIT,
+                               max_queue=16, write_limit=WRITE_LIMIT, close_timeout=2.0,
                                process_request=self._process_request, compression=None)
         self.port = next(iter(self._ws.sockets)).getsockname()[1]
         for d in self.cfg.outputs:
@@ -245,7 +252,7 @@ class Server(InputsOutputs):
     def _broadcast_performers(self) -> None:
         infos = self.engine.infos()
         for c in self.clients:
-            c.put(proto.encode_performers(infos, c.convention))
+            c.put(proto.encode_performers(infos, c.convention), key="performers")
 
     async def _status_loop(self) -> None:
         last_steps, last_t = self.stats["steps"], self.clock()
@@ -257,6 +264,11 @@ class Server(InputsOutputs):
             self._report_bad_input()
             if self._profile_path is not None:
                 self.engine.profile.save(self._profile_path)
+            for c in [c for c in self.clients if c.stalled(self.clock())]:
+                self.stats["stalled"] += 1
+                self._ratelog("stalled", "disconnecting a client that has read nothing for %g s",
+                              STALL_S)
+                c.ws.transport.abort()  # no close handshake: it is not reading anyway
             wanted = [c for c in self.clients if c.status]
             if not wanted:
                 continue
@@ -265,7 +277,7 @@ class Server(InputsOutputs):
                 msg = proto.encode_status(**st)
                 for c in wanted:
                     if c.wants(st["performer"]):
-                        c.put(msg)
+                        c.put(msg, key=("status", st["performer"]))
 
     # -- WebSocket -------------------------------------------------------------------------
 
@@ -277,6 +289,12 @@ class Server(InputsOutputs):
             return connection.respond(400, "bad request target\n")
         if url.path != WS_PATH:
             return viewer_response(request.path)
+        if not origin_allowed(request.headers, self.cfg.host, self.port, self.cfg.allow_origins):
+            self.stats["refused"] += 1
+            self.stats["refused_origin"] += 1
+            self._ratelog("origin", "refused a WebSocket from origin %r (allow it with "
+                          "--allow-origin)", request.headers.get("Origin"))
+            return connection.respond(403, "this origin may not connect; see --allow-origin\n")
         if self.cfg.token is not None:
             got = parse_qs(url.query).get("token", [""])[0]
             if not hmac.compare_digest(got.encode(), self.cfg.token.encode()):
@@ -288,22 +306,41 @@ class Server(InputsOutputs):
         return None
 
     async def _handler(self, ws) -> None:
-        client = Client(ws, self.cfg.queue)
+        client = Client(ws, self.cfg.queue, self.clock)
         self.clients.add(client)
         self.stats["clients_total"] += 1
-        client.put(proto.encode_hello(self.engine.infos(), self.cfg.fps))
+        client.put(proto.encode_hello(self.engine.infos(), self.cfg.fps), key="hello")
         pump = asyncio.create_task(client.pump(self.on_frame_sent))
         try:
             async for msg in ws:
+                if not client.admit(len(msg), self.clock()):
+                    await self._over_budget(client, pump)
+                    break
                 self._on_message(client, msg)
                 if pump.done():
                     break
+                await asyncio.sleep(0)  # one message per loop turn: a flood cannot hold the loop
         except ConnectionClosed:
             pass
         finally:
             self.clients.discard(client)
             pump.cancel()
             await asyncio.gather(pump, return_exceptions=True)
+
+    async def _over_budget(self, client: Client, pump: asyncio.Task) -> None:
+        """Past its message or byte rate: one error, then close 1008 (policy violation)."""
+        self.stats["rate_limited"] += 1
+        self._ratelog("rate", "closing a client over its message budget (%g msg/s, %g KiB/s)",
+                      MSG_RATE, BYTE_RATE / 1024)
+        pump.cancel()
+        await asyncio.gather(pump, return_exceptions=True)
+        try:
+            await asyncio.wait_for(client.ws.send(proto.encode_error(
+                "rate_limited", f"more than {MSG_RATE:g} messages or {BYTE_RATE / 1024:g} KiB "
+                "per second; closing")), 1.0)
+            await client.ws.close(1008, "message rate limit")
+        except (ConnectionClosed, asyncio.TimeoutError):
+            client.ws.transport.abort()
 
     def _on_message(self, client: Client, data) -> None:
         try:
@@ -318,6 +355,8 @@ class Server(InputsOutputs):
             client.put(proto.encode_ack(cmd.id, "subscribe"))
         elif isinstance(cmd, proto.Ping):
             client.put(proto.encode_pong(cmd.t_us, int(self.clock() * 1e6)))
+        elif isinstance(cmd, proto.Assign):
+            self._assign_request(client, cmd)   # wiring.py: interactive site assignment
         else:
             self._apply(cmd, client)
 

@@ -1,12 +1,15 @@
-"""What the server keeps per WebSocket client (its subscription and bounded send queue),
-a rate-limited logger, and the viewer's HTTP replies on the WebSocket port."""
+"""What the server keeps per WebSocket client (its subscription, message budgets and bounded
+send queue), a rate-limited logger (python-osc's root-logger warnings routed through it),
+and the viewer's HTTP replies on the WebSocket port."""
 
 from __future__ import annotations
 
 import asyncio
 import http
+import ipaddress
 import logging
 import time
+from pathlib import Path
 from collections import deque
 
 from websockets.datastructures import Headers
@@ -15,44 +18,116 @@ from websockets.http11 import Response
 log = logging.getLogger("fip_bridge.server")
 
 
-class Client:
-    """One WebSocket connection: its subscription and its bounded send queue."""
+# Per-client budgets (token buckets): generous for a person dragging a slider or a tool
+# pinging, far below a flood. Beyond them: one error, then close 1008.
+MSG_RATE, MSG_BURST = 200.0, 400.0                 # messages per second
+BYTE_RATE, BYTE_BURST = 512 * 1024.0, 1024 * 1024.0  # bytes per second
+MAX_REPLIES = 32      # acks, errors, pongs waiting per client; the oldest dropped beyond
+STALL_S = 5.0         # nothing sent for this long while messages wait: disconnected
 
-    def __init__(self, ws, maxlen: int):
-        self.ws, self.maxlen = ws, maxlen
-        self.queue: deque[tuple[bool, bytes]] = deque()
+
+class Budget:
+    """A token bucket: ``rate`` per second, at most ``burst`` saved up."""
+
+    def __init__(self, rate: float, burst: float):
+        self.rate, self.burst, self.level, self.t = rate, burst, burst, None
+
+    def take(self, n: float, now: float) -> bool:
+        if self.t is not None:
+            self.level = min(self.burst, self.level + (now - self.t) * self.rate)
+        self.t = now
+        if self.level < n:
+            return False
+        self.level -= n
+        return True
+
+
+class Client:
+    """One WebSocket connection: its subscription, budgets and bounded send queue.
+
+    The queue holds three kinds, each bounded: frames (at most ``maxlen``; the oldest
+    dropped), keyed messages (``hello``, ``performers``, a performer's ``status`` or
+    ``calibration``: a newer one replaces the queued one with its key, so at most one each)
+    and replies (acks, errors, pongs: at most ``MAX_REPLIES``, the oldest dropped)."""
+
+    def __init__(self, ws, maxlen: int, clock=time.monotonic):
+        self.ws, self.maxlen, self.clock = ws, maxlen, clock
+        self.queue: deque[list] = deque()       # [kind, key, msg]; kind "f" | "k" | "r"
+        self._keyed: dict = {}
+        self._frames = self._replies = 0
         self.wake = asyncio.Event()
-        self.dropped = 0
+        self.dropped = 0          # frames
+        self.dropped_control = 0  # replies beyond the cap and replaced keyed messages
         self.sent = 0
+        self.last_sent = clock()
+        self.msgs = Budget(MSG_RATE, MSG_BURST)
+        self.bytes = Budget(BYTE_RATE, BYTE_BURST)
         self.performers: tuple[int, ...] | None = None
         self.convention, self.status, self.positions = "unity", False, False
 
     def wants(self, pid: int) -> bool:
         return self.performers is None or pid in self.performers
 
-    def put(self, msg: bytes, frame: bool = False) -> None:
-        if len(self.queue) >= self.maxlen:
-            for i, (is_frame, _) in enumerate(self.queue):
-                if is_frame:
-                    del self.queue[i]
-                    self.dropped += 1
-                    break
-            else:  # full of control messages (a client that never reads): drop this frame
-                if frame:
-                    self.dropped += 1
-                    return
-        self.queue.append((frame, msg))
+    def admit(self, nbytes: int, now: float) -> bool:
+        """Whether a message of ``nbytes`` from this client is within its budgets."""
+        return self.msgs.take(1.0, now) and self.bytes.take(float(nbytes), now)
+
+    def stalled(self, now: float) -> bool:
+        """Messages have waited and nothing went out for ``STALL_S``: it is not reading."""
+        return bool(self.queue) and now - self.last_sent > STALL_S
+
+    def put(self, msg: bytes, frame: bool = False, key=None) -> None:
+        if not self.queue:
+            self.last_sent = self.clock()   # the stall clock runs while messages wait
+        if key is not None:
+            entry = self._keyed.get(key)
+            if entry is not None:
+                entry[2] = msg              # coalesce: the client only needs the latest
+                self.dropped_control += 1
+                return
+            entry = ["k", key, msg]
+            self._keyed[key] = entry
+        elif frame:
+            if self._frames >= self.maxlen:
+                self._remove("f")
+                self.dropped += 1
+            self._frames += 1
+            entry = ["f", None, msg]
+        else:
+            if self._replies >= MAX_REPLIES:
+                self._remove("r")
+                self.dropped_control += 1
+            self._replies += 1
+            entry = ["r", None, msg]
+        self.queue.append(entry)
         self.wake.set()
+
+    def _remove(self, kind: str) -> None:
+        for i, e in enumerate(self.queue):
+            if e[0] == kind:
+                del self.queue[i]
+                self._count(e, -1)
+                return
+
+    def _count(self, e: list, d: int) -> None:
+        if e[0] == "f":
+            self._frames += d
+        elif e[0] == "r":
+            self._replies += d
+        else:
+            del self._keyed[e[1]]
 
     async def pump(self, on_sent=None) -> None:
         while True:
             while not self.queue:
                 self.wake.clear()
                 await self.wake.wait()
-            is_frame, msg = self.queue.popleft()
-            await self.ws.send(msg)
+            e = self.queue.popleft()
+            self._count(e, -1)
+            await self.ws.send(e[2])
             self.sent += 1
-            if on_sent is not None and is_frame:
+            self.last_sent = self.clock()
+            if on_sent is not None and e[0] == "f":
                 on_sent()
 
 
@@ -67,6 +142,66 @@ class RateLog:
         if now - self.last.get(key, -1e9) >= self.every:
             self.last[key] = now
             log.warning(msg, *args)
+
+
+def origin_allowed(headers, host: str, port: int, allowed=()) -> bool:
+    """The WebSocket ``Origin`` policy. Allowed: no ``Origin`` (Unity, Python, native
+    clients; browsers always send one), an ``allowed`` entry, or this server's own pages:
+    http on loopback or the listen address, or the ``Host`` the browser used when that is an
+    IP literal. A host *name* in ``Host`` is not trusted: DNS rebinding lets a foreign page
+    give its own name this server's address."""
+    origins = headers.get_all("Origin")
+    if not origins:
+        return True
+    origin = origins[0].lower()
+    if len(origins) > 1 or origin == "null":
+        return False
+    if origin in allowed:
+        return True
+    own = {"127.0.0.1", "localhost", "[::1]"}
+    if host not in ("", "0.0.0.0", "::"):
+        own.add(f"[{host}]" if ":" in host else host.lower())
+    if origin in {f"http://{h}:{port}" for h in own}:
+        return True
+    got = (headers.get("Host") or "").lower()
+    name = got.rpartition(":")[0].strip("[]") if got.endswith(f":{port}") else ""
+    try:
+        ipaddress.ip_address(name)
+    except ValueError:
+        return False
+    return origin == f"http://{got}"
+
+
+_PYTHONOSC = str(Path(__import__("pythonosc").__file__).parent)
+
+
+class _PythonOscFilter(logging.Filter):
+    """python-osc warns with ``logging.warning`` (the root logger, one line per bad
+    packet): its records go through the server's rate-limited log instead."""
+
+    def __init__(self, ratelog: "RateLog"):
+        super().__init__()
+        self.ratelog, self.count = ratelog, 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if not record.pathname.startswith(_PYTHONOSC):
+            return True
+        self.count += 1
+        self.ratelog("pythonosc", "python-osc: %s (%d such lines so far)", record.getMessage()[:200],
+                     self.count)
+        return False
+
+
+def route_pythonosc_logs(ratelog: "RateLog") -> _PythonOscFilter:
+    """Install (once per process; the latest server's rate log wins) the filter above."""
+    root = logging.getLogger()
+    for f in root.filters:
+        if isinstance(f, _PythonOscFilter):
+            f.ratelog = ratelog
+            return f
+    f = _PythonOscFilter(ratelog)
+    root.addFilter(f)
+    return f
 
 
 def viewer_response(path: str):

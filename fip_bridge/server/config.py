@@ -7,6 +7,7 @@ A file looks like::
     host = "127.0.0.1"          # listen address (127.0.0.1 unless you mean it)
     port = 8765
     token = ""                  # WebSocket clients must send ?token=... when set
+    allow_origins = []          # web pages (besides the viewer) whose WebSockets are accepted
     fps = 60.0
     translation = false
     calibration_dir = "~/.fip-bridge/calibration"
@@ -37,6 +38,7 @@ A performer without a ``sites`` table takes the default map: device ``<site>`` o
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -110,6 +112,7 @@ class ServerConfig:
     calibration_dir: str = DEFAULT_CALIBRATION_DIR
     queue: int = 120                      # per-client send queue, messages
     stale_after: float = 0.1              # a site silent this long marks frames degraded
+    allow_origins: list[str] = field(default_factory=list)   # e.g. "https://show.example"
     performers: list[PerformerConfig] = field(default_factory=list)
     inputs: list[dict] = field(default_factory=list)
     outputs: list[dict] = field(default_factory=list)
@@ -149,6 +152,44 @@ def _performer(d: dict, k: int) -> PerformerConfig:
     return PerformerConfig(pid, name, meas, sites)
 
 
+def _number(v, lo: float, hi: float) -> bool:
+    return (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            and lo <= v <= hi)
+
+
+def check_origin(origin, where: str) -> str:
+    """``"https://host[:port]"`` as a browser sends it in ``Origin`` (no path, no slash)."""
+    if not (isinstance(origin, str) and re.fullmatch(r"(?i)https?://[^/\s?#@]+", origin)):
+        raise ConfigError(f"{where}: expected an origin like \"https://host:port\", got {origin!r}")
+    return origin.lower()
+
+
+def check_server(cfg: ServerConfig, where: str = "[server].") -> ServerConfig:
+    """The server-level values' types and ranges, with one-line errors (in place); an empty
+    token means none. ``where``: "[server]." (a file) or "--" (the flags)."""
+    def need(ok: bool, key: str, want: str) -> None:
+        if not ok:
+            name = key.replace("_", "-") if where == "--" else key
+            raise ConfigError(f"{where}{name}: expected {want}, got {getattr(cfg, key)!r}")
+    need(isinstance(cfg.host, str) and 0 < len(cfg.host) <= 255, "host", "an address string")
+    need(isinstance(cfg.port, int) and not isinstance(cfg.port, bool) and 0 <= cfg.port < 65536,
+         "port", "0..65535")
+    need(cfg.token is None or (isinstance(cfg.token, str) and len(cfg.token) <= 256
+                               and cfg.token.isprintable() and " " not in cfg.token),
+         "token", "a string of at most 256 printable characters, no spaces")
+    need(_number(cfg.fps, 1, 240), "fps", "a number 1..240")
+    need(isinstance(cfg.translation, bool), "translation", "true or false")
+    need(isinstance(cfg.calibration_dir, str), "calibration_dir", "a path string ('' for none)")
+    need(isinstance(cfg.queue, int) and not isinstance(cfg.queue, bool)
+         and 2 <= cfg.queue <= 10_000, "queue", "an integer 2..10000")
+    need(_number(cfg.stale_after, 0.001, 60.0), "stale_after", "seconds, 0.001..60")
+    need(isinstance(cfg.allow_origins, list), "allow_origins", "a list of origins")
+    cfg.allow_origins = [check_origin(o, f"{where}allow_origins") for o in cfg.allow_origins]
+    cfg.token = cfg.token or None
+    cfg.fps, cfg.stale_after = float(cfg.fps), float(cfg.stale_after)
+    return cfg
+
+
 def _endpoint(d: dict, kind: str, k: int) -> dict:
     """An input or output table, checked by the type that owns it (each declares its
     options: ``sensors.registry``, ``outputs.registry``)."""
@@ -171,19 +212,13 @@ def from_dict(data: dict) -> ServerConfig:
     srv = data.get("server", {})
     if not isinstance(srv, dict):
         raise ConfigError("[server]: expected a table")
-    known = {"host", "port", "token", "fps", "translation", "calibration_dir", "queue", "stale_after"}
+    known = {"host", "port", "token", "fps", "translation", "calibration_dir", "queue",
+             "stale_after", "allow_origins"}
     extra = set(srv) - known
     if extra:
         raise ConfigError(f"[server]: unknown keys {sorted(extra)}")
     cfg = ServerConfig(**{k: v for k, v in srv.items()})
-    cfg.token = cfg.token or None
-    if not (isinstance(cfg.port, int) and 0 <= cfg.port < 65536):
-        raise ConfigError(f"[server].port: expected 0..65535, got {cfg.port!r}")
-    if not (isinstance(cfg.fps, (int, float)) and 1 <= cfg.fps <= 240):
-        raise ConfigError(f"[server].fps: expected 1..240, got {cfg.fps!r}")
-    if not (isinstance(cfg.queue, int) and 2 <= cfg.queue <= 10_000):
-        raise ConfigError(f"[server].queue: expected 2..10000, got {cfg.queue!r}")
-    cfg.fps = float(cfg.fps)
+    check_server(cfg)
     perf = data.get("performer", [])
     if not isinstance(perf, list) or len(perf) > MAX_PERFORMERS:
         raise ConfigError(f"[[performer]]: expected at most {MAX_PERFORMERS} performer tables")
@@ -224,6 +259,8 @@ def apply_overrides(cfg: ServerConfig, args) -> ServerConfig:
         v = getattr(args, flag, None)
         if v is not None:
             setattr(cfg, flag, v)
+    cfg.allow_origins = cfg.allow_origins + list(getattr(args, "allow_origin", None) or [])
+    check_server(cfg, "--")
     if getattr(args, "translation", False):
         cfg.translation = True
     for spec in getattr(args, "input", None) or []:
