@@ -135,6 +135,10 @@ class Engine:
         self._arrival = np.full((n, 6), -np.inf)   # for the pacer: which sites still stream
         self._seen = np.zeros(n, np.int64)         # bitmask of sites ever heard from
         self._active = np.zeros(n, bool)
+        # how many performers stream (all six sites seen) and how many of them sent anything
+        # since the last step: ``due`` is asked after every packet, and until every one
+        # has, the full check cannot pass
+        self._n_active = self._n_touched = 0
         self._fast_grid = False
         self._stale_after = stale_after
         self._started = False                      # the stream has had its first reset
@@ -186,9 +190,16 @@ class Engine:
                 continue
             p, site = hit
             if p.assembler.push(site, s, now):
-                self._fresh[p.index] |= 1 << site
-                self._seen[p.index] |= 1 << site
-                self._arrival[p.index, site] = now
+                i = p.index
+                was_fresh, was_active = self._fresh[i] != 0, self._seen[i] == ALL_SITES
+                self._fresh[i] |= 1 << site
+                self._seen[i] |= 1 << site
+                self._arrival[i, site] = now
+                if not was_active and self._seen[i] == ALL_SITES:
+                    self._n_active += 1
+                    self._n_touched += 1
+                elif was_active and not was_fresh:
+                    self._n_touched += 1
             else:
                 self.stats["dropped"] += 1
 
@@ -231,9 +242,9 @@ class Engine:
         to one burst: a frame's samples all arrived within half a period. (Stepping inline
         at the first sample of the next burst, with the rest of the batch a period old,
         would otherwise lock the steps onto the wrong phase, a period late for all but one.)"""
-        active = self._seen == ALL_SITES
-        if not active.any():
+        if self._n_touched < self._n_active or self._n_active == 0:
             return False
+        active = self._seen == ALL_SITES
         live = (now - self._arrival) <= self._stale_after
         need = (live * _BITS).sum(-1)
         if not (((self._fresh & need) == need)[active].all() and (need[active] > 0).all()):
@@ -267,6 +278,7 @@ class Engine:
             if self.next_t < now - self.period:        # overran: resync, never burst
                 self.next_t = now + self.period
         self._fresh[:] = 0
+        self._n_touched = 0
 
     # -- the frame ----------------------------------------------------------------------
 
