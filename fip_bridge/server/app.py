@@ -307,6 +307,7 @@ class Server(InputsOutputs):
 
     async def _handler(self, ws) -> None:
         client = Client(ws, self.cfg.queue, self.clock)
+        client.limit_send_buffer()
         self.clients.add(client)
         self.stats["clients_total"] += 1
         client.put(proto.encode_hello(self.engine.infos(), self.cfg.fps), key="hello")
@@ -328,19 +329,10 @@ class Server(InputsOutputs):
             await asyncio.gather(pump, return_exceptions=True)
 
     async def _over_budget(self, client: Client, pump: asyncio.Task) -> None:
-        """Past its message or byte rate: one error, then close 1008 (policy violation)."""
         self.stats["rate_limited"] += 1
         self._ratelog("rate", "closing a client over its message budget (%g msg/s, %g KiB/s)",
                       MSG_RATE, BYTE_RATE / 1024)
-        pump.cancel()
-        await asyncio.gather(pump, return_exceptions=True)
-        try:
-            await asyncio.wait_for(client.ws.send(proto.encode_error(
-                "rate_limited", f"more than {MSG_RATE:g} messages or {BYTE_RATE / 1024:g} KiB "
-                "per second; closing")), 1.0)
-            await client.ws.close(1008, "message rate limit")
-        except (ConnectionClosed, asyncio.TimeoutError):
-            client.ws.transport.abort()
+        await client.close_over_budget(pump)
 
     def _on_message(self, client: Client, data) -> None:
         try:

@@ -5,15 +5,20 @@ and the viewer's HTTP replies on the WebSocket port."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import http
 import ipaddress
 import logging
+import socket
 import time
-from pathlib import Path
 from collections import deque
+from pathlib import Path
 
 from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Response
+
+from ..outputs import protocol as proto
 
 log = logging.getLogger("fip_bridge.server")
 
@@ -24,6 +29,7 @@ MSG_RATE, MSG_BURST = 200.0, 400.0                 # messages per second
 BYTE_RATE, BYTE_BURST = 512 * 1024.0, 1024 * 1024.0  # bytes per second
 MAX_REPLIES = 32      # acks, errors, pongs waiting per client; the oldest dropped beyond
 STALL_S = 5.0         # nothing sent for this long while messages wait: disconnected
+SEND_BUFFER = 128 * 1024  # per client socket (Linux doubles it): a few seconds of frames
 
 
 class Budget:
@@ -71,6 +77,26 @@ class Client:
     def admit(self, nbytes: int, now: float) -> bool:
         """Whether a message of ``nbytes`` from this client is within its budgets."""
         return self.msgs.take(1.0, now) and self.bytes.take(float(nbytes), now)
+
+    def limit_send_buffer(self) -> None:
+        """No multi-MB autotuned kernel buffer: a client that stops reading fills this one
+        within seconds and shows as stalled."""
+        sock = self.ws.transport.get_extra_info("socket")
+        if sock is not None:
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
+
+    async def close_over_budget(self, pump: asyncio.Task) -> None:
+        """Past its message or byte rate: one error, then close 1008 (policy violation)."""
+        pump.cancel()
+        await asyncio.gather(pump, return_exceptions=True)
+        try:
+            await asyncio.wait_for(self.ws.send(proto.encode_error(
+                "rate_limited", f"more than {MSG_RATE:g} messages or {BYTE_RATE / 1024:g} KiB "
+                "per second; closing")), 1.0)
+            await self.ws.close(1008, "message rate limit")
+        except (ConnectionClosed, asyncio.TimeoutError):
+            self.ws.transport.abort()
 
     def stalled(self, now: float) -> bool:
         """Messages have waited and nothing went out for ``STALL_S``: it is not reading."""
