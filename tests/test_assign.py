@@ -28,17 +28,18 @@ def yaw(deg: float):
 
 def test_session_takes_the_sensor_that_clearly_moves():
     s = AssignSession(0, ["left_forearm", "head"], now=0.0, wait_s=5.0)
-    assert "move the sensor on your left forearm now" in s.push("x", "a", yaw(0), 0.0)[0]
+    assert "move the sensor on your left forearm now" in s.push("x", "a", yaw(0), 0.0)[0].text
     s.push("x", "b", yaw(0), 0.0)
     assert s.push("x", "a", yaw(20), 0.1) == []            # not far enough yet
     assert s.push("x", "b", yaw(20), 0.1) == []            # both moving: ambiguous
     assert s.push("x", "a", yaw(35), 0.2) == []            # 35 vs 20: not clearly one
     s.push("x", "b", yaw(0), 0.3)
-    lines = s.push("x", "a", yaw(40), 0.3)
-    assert lines[0] == "performer 0: left_forearm <- x:a" and "your head now" in lines[1]
+    ev = s.push("x", "a", yaw(40), 0.3)
+    assert ev[0] == ("assigned", "left_forearm", "x:a", "performer 0: left_forearm <- x:a")
+    assert ev[1][:2] == ("prompt", "head") and "your head now" in ev[1].text
     assert s.push("x", "a", yaw(90), 0.4) == []            # taken: not a candidate again
     assert s.poll(5.0) == []
-    assert s.poll(5.5) == ["performer 0: no sensor moved for head; skipped"]
+    assert [e.text for e in s.poll(5.5)] == ["performer 0: no sensor moved for head; skipped"]
     assert s.finished and s.results == {"left_forearm": ("x", "a")} and s.skipped == ["head"]
 
 
@@ -98,3 +99,58 @@ def test_serve_assign_with_trackers_moved_one_at_a_time(tmp_path):
     cfg = load_config(tmp_path / "performers.toml")
     want = {("slimevr", f"02:00:00:00:00:{k + 1:02X}:0"): k for k in range(6)}
     assert cfg.performers[0].sites == want, (cfg.performers[0].sites, SENSOR_SITES)
+
+
+def test_assign_from_a_websocket_client_as_the_viewer_does(tmp_path):
+    """The viewer's "Assign sensors": the ``assign`` command, then ``assign`` messages to that
+    client (prompt, assigned, ... done) while the trackers move one at a time; the result
+    lands in the server's --config file, which kept its other tables."""
+    import msgpack
+    from websockets.sync.client import connect
+    port = free_udp_port()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ws_port = s.getsockname()[1]
+    conf = tmp_path / "show.toml"
+    conf.write_text('[server]\nfps = 60.0\n\n[[performer]]\nid = 0\nname = "Kim"\n')
+    env = {**os.environ, "HOME": str(tmp_path), "FIP_BRIDGE_SENSOR_HOST": "127.0.0.1"}
+    err = tmp_path / "err.txt"
+    server = subprocess.Popen(
+        [sys.executable, "-u", "-m", "fip_bridge.cli", "serve", "--input", f"slimevr:port={port}",
+         "--port", str(ws_port), "--config", str(conf), "--runner", "fast"], cwd=tmp_path,
+        env=env, stdout=subprocess.PIPE, stderr=open(err, "w"), text=True)
+    emu = None
+    try:
+        end = time.monotonic() + 120
+        while "Ctrl-C to stop" not in server.stdout.readline():
+            assert server.poll() is None and time.monotonic() < end, err.read_text()[-3000:]
+        emu = subprocess.Popen([sys.executable, str(TESTS / "slimevr_emulator.py"), "--server",
+                                f"127.0.0.1:{port}", "--no-positions", "--sequence", "4", "2.5",
+                                "--seconds", "21"], env=env, stdout=subprocess.DEVNULL)
+        got = []
+        with connect(f"ws://127.0.0.1:{ws_port}/ws") as ws:
+            time.sleep(2.0)   # the trackers connect and stream, still
+            ws.send(msgpack.packb({"type": "assign", "performer": 0, "id": 7}))
+            end = time.monotonic() + 40
+            while time.monotonic() < end and not (got and got[-1].get("state") in ("done", "failed")):
+                m = msgpack.unpackb(ws.recv(timeout=5))
+                if m["type"] in ("assign", "ack", "error") and m.get("request") != "subscribe":
+                    got.append(m)
+    finally:
+        if emu is not None:
+            emu.terminate()
+            emu.wait(10)
+        server.send_signal(signal.SIGINT)
+        server.wait(30)
+    assert got[0] == {"type": "ack", "id": 7, "request": "assign"}, got[:2]
+    steps = [(m["state"], m["site"]) for m in got[1:]]
+    want = []
+    for site in SENSOR_SITES:
+        want += [("prompt", site), ("assigned", site)]
+    assert steps == want + [("done", "")], steps
+    assert got[2]["device"] == "slimevr:02:00:00:00:00:01:0"
+    assert "move the sensor on your left forearm now" in got[1]["message"]
+    cfg = load_config(conf)
+    assert cfg.performers[0].name == "Kim" and cfg.fps == 60.0
+    assert cfg.performers[0].sites == {("slimevr", f"02:00:00:00:00:{k + 1:02X}:0"): k
+                                       for k in range(6)}

@@ -72,7 +72,7 @@ def input_line(d: dict, spec) -> str:
 
 def print_endpoints(server) -> None:
     """What listens where, what goes out where, who the performers are."""
-    from ..server.wiring import input_spec
+    from ..server.replay import input_spec
     host = server.cfg.host
     token = "?token=<hidden>" if server.cfg.token else ""   # logs and screens get shared
     lan = "" if host not in ("127.0.0.1", "localhost") else "; --host 0.0.0.0 for the LAN"
@@ -119,6 +119,7 @@ def _run(args) -> int:
         raise SystemExit(f"fip-bridge: error: --assign {args.assign}: no such performer")
 
     def started(server) -> None:
+        server.config_path = args.config   # where assignments (--assign, the viewer) go
         print_endpoints(server)
         if args.assign is not None:
             server.start_assignment(args.assign, args.config)

@@ -96,9 +96,17 @@ class Ping:
     id: int | None = None
 
 
-Command = Union[Subscribe, Calibrate, YawReset, SetMeasurements, Ping]
+@dataclass(frozen=True, slots=True)
+class Assign:
+    """Place the performer's unplaced sensors interactively (``assign`` messages follow)."""
+    performer: int
+    id: int | None = None
+
+
+Command = Union[Subscribe, Calibrate, YawReset, SetMeasurements, Ping, Assign]
 COMMAND_TYPES = {Subscribe: "subscribe", Calibrate: "calibrate", YawReset: "yaw_reset",
-                 SetMeasurements: "set_measurements", Ping: "ping"}
+                 SetMeasurements: "set_measurements", Ping: "ping", Assign: "assign"}
+ASSIGN_STATES = ("prompt", "assigned", "skipped", "done", "failed")
 
 
 class SiteStatus(NamedTuple):
@@ -269,6 +277,15 @@ def encode_performers(performers: Sequence[PerformerInfo], convention: str = "un
                   "performers": [_performer(p, convention) for p in performers]})
 
 
+def encode_assign(performer: int, state: str, site: str = "", device: str = "",
+                  message: str = "") -> bytes:
+    """Interactive site assignment, to the client that asked (``assign`` command)."""
+    return _pack({"type": "assign", "performer": _i(performer, "performer"),
+                  "state": _choice(state, ASSIGN_STATES, "assign state"),
+                  "site": _choice(site, SENSOR_SITES + ("",), "site"), "device": str(device)[:200],
+                  "message": str(message)[:MAX_ERROR_TEXT]})
+
+
 def encode_ack(id: int | None, request: str) -> bytes:
     _choice(request, tuple(COMMAND_TYPES.values()), "request")
     return _pack({"type": "ack", "id": None if id is None else _i(id, "id"), "request": request})
@@ -375,8 +392,12 @@ def _ping(obj: dict, cid) -> Ping:
     return Ping(t, cid)
 
 
+def _assign(obj: dict, cid) -> Assign:
+    return Assign(_performer_id(_get(obj, "performer", cid), cid), cid)
+
+
 _PARSERS = {"subscribe": _subscribe, "calibrate": _calibrate, "yaw_reset": _yaw_reset,
-            "set_measurements": _set_measurements, "ping": _ping}
+            "set_measurements": _set_measurements, "ping": _ping, "assign": _assign}
 
 
 def decode_client(data) -> Command:
@@ -426,7 +447,7 @@ def encode_client(command: Command) -> bytes:
     elif isinstance(command, Calibrate):
         msg.update(performer=command.performer, pose=command.pose,
                    countdown_s=command.countdown_s, hold_s=command.hold_s)
-    elif isinstance(command, YawReset):
+    elif isinstance(command, (YawReset, Assign)):
         msg.update(performer=command.performer)
     elif isinstance(command, SetMeasurements):
         sex, height, arm, leg = command.measurements

@@ -13,6 +13,8 @@ for every new ``(input, device)`` and prints what it returns.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 from ..body.joints import SENSOR_INDEX, SENSOR_SITES
 from .config import PerformerConfig
 
@@ -89,6 +91,12 @@ class SiteAssigner:
 
 # -- interactive: "move the sensor on your left forearm now" ---------------------------------
 
+class AssignEvent(NamedTuple):
+    state: str      # "prompt", "assigned", "skipped" (the WebSocket ``assign`` message's states)
+    site: str
+    device: str     # "input:device" when assigned
+    text: str       # the line for the terminal and the viewer
+
 MOVE_DEG = 30.0      # a sensor turned this far from where it was at the prompt is "the one"
 CLEAR_RATIO = 2.0    # ... and at least this many times further than any other candidate
 WAIT_S = 20.0        # a prompt nobody answers is skipped after this long
@@ -103,7 +111,7 @@ def _angle_deg(q, r) -> float:
 class AssignSession:
     """Asks for one site at a time and takes the unassigned sensor that clearly moves.
     ``push(input, device, quat, now)`` every sample of an unassigned device; ``poll(now)``
-    for timeouts; both return lines to print. ``results`` maps site -> (input, device)."""
+    for timeouts; both return :class:`AssignEvent` s. ``results`` maps site -> (input, device)."""
 
     def __init__(self, performer: int, sites: list[str], now: float, wait_s: float = WAIT_S):
         self.performer, self.todo, self.wait_s = performer, list(sites), wait_s
@@ -111,7 +119,7 @@ class AssignSession:
         self.skipped: list[str] = []
         self.ref: dict[tuple[str, str], tuple] = {}
         self.used: set[tuple[str, str]] = set()
-        self.lines: list[str] = []
+        self.lines: list[AssignEvent] = []
         self._last: dict[tuple[str, str], tuple] = {}
         self._prompt(now)
 
@@ -128,14 +136,15 @@ class AssignSession:
         self._last.clear()
         self.since = now
         if self.todo:
-            self.lines.append(f"performer {self.performer}: move the sensor on your "
-                              f"{self.site.replace('_', ' ')} now (turn it back and forth)")
+            self.lines.append(AssignEvent("prompt", self.site, "", (
+                f"performer {self.performer}: move the sensor on your "
+                f"{self.site.replace('_', ' ')} now (turn it back and forth)")))
 
-    def _take(self) -> list[str]:
+    def _take(self) -> list[AssignEvent]:
         out, self.lines = self.lines, []
         return out
 
-    def push(self, input_name: str, device: str, quat, now: float) -> list[str]:
+    def push(self, input_name: str, device: str, quat, now: float) -> list[AssignEvent]:
         key = (input_name, device)
         if self.finished or key in self.used:
             return self._take()
@@ -147,16 +156,18 @@ class AssignSession:
                 site = self.todo.pop(0)
                 self.results[site] = key
                 self.used.add(key)
-                self.lines.append(f"performer {self.performer}: {site} <- {input_name}:{device}")
+                self.lines.append(AssignEvent("assigned", site, f"{input_name}:{device}", (
+                    f"performer {self.performer}: {site} <- {input_name}:{device}")))
                 self._prompt(now)
         self._last[key] = tuple(quat)
         return self._take()
 
-    def poll(self, now: float) -> list[str]:
+    def poll(self, now: float) -> list[AssignEvent]:
         if not self.finished and now - self.since > self.wait_s:
             site = self.todo.pop(0)
             self.skipped.append(site)
-            self.lines.append(f"performer {self.performer}: no sensor moved for {site}; skipped")
+            self.lines.append(AssignEvent("skipped", site, "", (
+                f"performer {self.performer}: no sensor moved for {site}; skipped")))
             self._prompt(now)
         return self._take()
 

@@ -76,15 +76,37 @@ class InputsOutputs:
 
     # -- interactive site assignment (assign.AssignSession) ---------------------------------
 
-    def start_assignment(self, pid: int, path: str | None, listen_s: float = 2.0) -> None:
+    def start_assignment(self, pid: int, path: str | None, listen_s: float = 2.0,
+                         client=None) -> None:
         """Ask for each of performer ``pid``'s sites that no sensor streams to, after
-        ``listen_s`` of listening (zero-config placement first); write the result to ``path``."""
+        ``listen_s`` of listening (zero-config placement first); write the result to ``path``
+        (None: a new performers.toml). ``client``: a WebSocket client that asked (the
+        viewer), which gets every step as an ``assign`` message."""
         if self.cfg.performer(pid) is None:
             raise ValueError(f"--assign: no performer {pid}")
         self._assign_req = (pid, path, self.clock() + listen_s)
         self._session = None
-        log.info("performer %d: assigning sites in %.0f s: have every sensor switched on and "
-                 "still", pid, listen_s)
+        self._assign_client = client
+        log.info("performer %d: assigning sites%s: have every sensor switched on and still",
+                 pid, f" in {listen_s:.0f} s" if listen_s else "")
+
+    def _assign_request(self, client, cmd) -> None:
+        """The WebSocket ``assign`` command (the viewer's "Assign sensors")."""
+        if self.cfg.performer(cmd.performer) is None:
+            client.put(proto.encode_error("unknown_performer", f"no performer {cmd.performer}",
+                                          cmd.id))
+        elif getattr(self, "_assign_req", None) is not None:
+            client.put(proto.encode_error("invalid_value", "an assignment is already running",
+                                          cmd.id))
+        else:
+            self.start_assignment(cmd.performer, getattr(self, "config_path", None), 0.0, client)
+            client.put(proto.encode_ack(cmd.id, "assign"))
+
+    def _assign_say(self, pid: int, state: str, text: str, site: str = "", device: str = "") -> None:
+        log.info("%s", text)
+        c = getattr(self, "_assign_client", None)
+        if c is not None and c in self.clients:
+            c.put(proto.encode_assign(pid, state, site, device, text))
 
     def _assign_step(self, samples) -> None:
         from .assign import AssignSession
@@ -96,49 +118,50 @@ class InputsOutputs:
             st = next(x for x in self.engine.status(now, 0.0, 0.0) if x["performer"] == pid)
             missing = [s.site for s in st["sites"] if s.state == "missing"]
             if not missing:
-                log.info("performer %d: every site has a sensor; nothing to assign", pid)
                 self._assign_req = None
+                self._assign_say(pid, "done", f"performer {pid}: every site has a sensor; "
+                                 "nothing to assign")
                 return
             self._session = AssignSession(pid, missing, now)
-        sess, lines = self._session, []
+        sess, events = self._session, []
         for s in samples:
             if self.assigner.decided.get((s.input, s.device)) == "":
-                lines += sess.push(s.input, s.device, s.quat, now)
-        lines += sess.poll(now)
-        for ln in lines:
-            log.info("%s", ln)
+                events += sess.push(s.input, s.device, s.quat, now)
+        events += sess.poll(now)
+        for e in events:
+            self._assign_say(pid, e.state, e.text, e.site, e.device)
         for site, key in sess.results.items():
             if self.assigner.decided.get(key) == "":
                 self.assigner.place(pid, key, site)
                 self.engine.forget_route(*key)
         if sess.finished:
             self._assign_req = None
-            self._write_sites(pid, path)
+            ok, text = self._write_sites(pid, path)
+            self._assign_say(pid, "done" if ok else "failed", text)
 
-    def _write_sites(self, pid: int, path: str | None) -> None:
+    def _write_sites(self, pid: int, path: str | None) -> tuple[bool, str]:
+        """Write the performer's sites into the config; -> (written, the line to show)."""
         from pathlib import Path
+        import tomllib
 
         from .assign import site_line, with_sites
         from .config import ConfigError, from_dict
-        import tomllib
         p = self.cfg.performer(pid)
         entries = self.assigner.entries(pid)
         target = Path(path) if path else Path("performers.toml")
         pasted = "; ".join(site_line(*k, v) for k, v in entries.items())
         if not path and target.exists():
-            log.warning("performer %d: not written (performers.toml exists; pass --config "
-                        "performers.toml to update it); the lines: %s", pid, pasted)
-            return
+            return False, (f"performer {pid}: not written (performers.toml exists; pass "
+                           f"--config performers.toml to update it); the lines: {pasted}")
         try:
             text = target.read_text() if target.exists() else ""
             new = with_sites(text, pid, {f"{i}:{d}": s for (i, d), s in entries.items()},
                              p.name, p.measurements)
             from_dict(tomllib.loads(new))   # never write a file the server would refuse
             target.write_text(new)
-            log.info("performer %d: sites written to %s (%s)", pid, target, pasted)
+            return True, f"performer {pid}: sites written to {target} ({pasted})"
         except (OSError, ValueError, tomllib.TOMLDecodeError, ConfigError) as e:
-            log.warning("performer %d: could not write %s (%s); the lines: %s", pid, target,
-                        e, pasted)
+            return False, f"performer {pid}: could not write {target} ({e}); the lines: {pasted}"
 
     def _on_input_commands(self, input_name: str, commands) -> None:
         """Commands from an input (OSC ``/fip/<performer>/calibrate``, ``.../yaw_reset``): the

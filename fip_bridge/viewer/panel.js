@@ -98,6 +98,12 @@ export class PerformerPanel {
     }, 'calibrate');
     const yaw = el('button', { class: 'yaw-reset', type: 'button' }, 'Yaw reset');
     yaw.onclick = () => this.send({ type: 'yaw_reset', performer: this.id }, 'yaw reset');
+    // Interactive site assignment: the server asks for one site at a time ("move the sensor
+    // on your left forearm now") and writes the result to its config.
+    const assign = el('button', { class: 'assign', type: 'button',
+      title: 'place sensors the server could not: move each one when asked' }, 'Assign sensors');
+    assign.onclick = () => this.send({ type: 'assign', performer: this.id }, 'assign');
+    this.assignState = el('div', { class: 'assign-state', 'data-state': 'none' });
     this.calibState = el('div', { class: 'calib-state', 'data-state': 'none', 'data-events': '0' },
       CALIB_TEXT.none);
     this.bar = el('div');
@@ -107,8 +113,8 @@ export class PerformerPanel {
       el('h2', {}, swatch, this.name, this.calibratedBadge, this.degradedBadge),
       el('div', { class: 'stats' }, fpsBox, latBox, rxBox),
       table,
-      el('div', { class: 'calib' }, this.pose, calibrate, yaw,
-        el('div', { class: 'bar' }, this.bar), this.calibState),
+      el('div', { class: 'calib' }, this.pose, calibrate, yaw, assign,
+        el('div', { class: 'bar' }, this.bar), this.calibState, this.assignState),
       this.form);
     container.append(this.root);
     this.setPerformer(performer);
@@ -204,6 +210,18 @@ export class PerformerPanel {
     if (state === 'done') this.calibratedBadge.dataset.on = 'true';
     this.message = message || (changed ? '' : this.message);
     this.tick();
+  }
+
+  // An ``assign`` message: the current step of interactive site assignment.
+  assign(msg) {
+    this.assignState.dataset.state = msg.state;
+    if (msg.state === 'prompt') this.highlight(msg.site);
+    else this.highlight(null);
+    this.assignState.textContent = String(msg.message || '');
+  }
+
+  highlight(site) {
+    for (const [name, row] of this.rows) row.tr.classList.toggle('asking', name === site);
   }
 
   // Called every animation frame: the countdown runs smoothly between server updates.

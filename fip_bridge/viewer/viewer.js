@@ -175,6 +175,11 @@ const HANDLERS = {
     log(`calibration #${msg.performer}: ${msg.state}${msg.message ? ' · ' + msg.message : ''}`,
       msg.state === 'failed' ? 'error' : 'info');
   },
+  assign(msg) {
+    const p = panels.get(msg.performer);
+    if (p) p.assign(msg);
+    log(`assign #${msg.performer}: ${msg.message}`, msg.state === 'failed' ? 'error' : 'info');
+  },
   ack(msg) { reply(msg, true); },
   error(msg) { reply(msg, false); },
   pong(msg) {

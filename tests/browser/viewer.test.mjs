@@ -1,6 +1,7 @@
 // The viewer in a real headless Chromium against a running server (`fip-bridge demo`):
 // loads without console errors, connects, renders a moving body, lists the six sites as
-// streaming, and Calibrate / Yaw reset / Apply measurements reach the server and come back.
+// streaming, and Calibrate / Yaw reset / Apply measurements / Assign sensors reach the server
+// and come back.
 //
 //   VIEWER_URL=http://127.0.0.1:PORT/ node --test viewer.test.mjs
 // Optional: CHROMIUM (default /usr/bin/chromium), ARTIFACTS (default ./artifacts).
@@ -90,6 +91,16 @@ test('viewer against a live server', { timeout: 120_000 }, async (t) => {
       await height.fill(value);
       await panel.locator('form.measurements button[type="submit"]').click();
       await panel.locator('form.measurements .msg', { hasText: 'applied' }).waitFor({ timeout: 10_000 });
+    });
+
+    await t.test('Assign sensors reaches the server', async () => {
+      // The demo's sensors are all placed, so the server answers at once that there is
+      // nothing to assign; the steps of a real assignment are tested in tests/test_assign.py.
+      await panel.locator('button.assign').click();
+      const st = panel.locator('.assign-state[data-state="done"]');
+      await st.waitFor({ timeout: 15_000 });
+      assert.match(await st.textContent(), /every site has a sensor/);
+      await page.locator('#log li', { hasText: 'assign: ok' }).waitFor({ timeout: 10_000 });
     });
 
     await t.test('no console errors', () => {
