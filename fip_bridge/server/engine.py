@@ -18,9 +18,7 @@ one numpy operation for all of them (no per-joint or per-site Python):
 No sockets or threads; every call takes ``now`` (seconds, the server's monotonic clock), and
 the same calls with the same arguments give the same poses bit for bit, which is what lets
 a recording be re-run offline (``offline.run_offline``). Stage wall times go to
-``self.profile`` only. ``due(now)`` / ``wakeup()`` pace the steps: a frame is stepped as
-soon as every streaming site of every active performer has a new sample (so latency is not
-a tick's phase), held to the model rate, or at the deadline with whatever is there.
+``self.profile`` only. ``due(now)`` / ``wakeup()`` pace the steps (``pacing.Pacer``).
 """
 
 from __future__ import annotations
@@ -45,10 +43,9 @@ from ..sensors.assembly import FrameAssembler, SiteRows
 from ..sensors.calibration import Calibration, CalibrationState, Calibrator, calibration_pose
 from .config import PerformerConfig, check_measurements
 from .events import Calibrated, CalibrationProgress, EngineEvent, PerformersChanged
+from .pacing import Pacer
 from .profile import StageTimes
 
-ALL_SITES = (1 << 6) - 1
-_BITS = 1 << np.arange(6)
 
 
 def _world_source() -> np.ndarray:
@@ -131,19 +128,11 @@ class Engine:
                            for i, c in enumerate(performers)]
         self.by_id = {p.cfg.id: p for p in self.performers}
         self._route: dict[tuple[str, str], tuple[Performer, int] | None] = {}
-        self._fresh = np.zeros(n, np.int64)        # bitmask of sites updated since the last step
-        self._arrival = np.full((n, 6), -np.inf)   # for the pacer: which sites still stream
-        self._seen = np.zeros(n, np.int64)         # bitmask of sites ever heard from
+        self.pacer = Pacer(n, self.fps, stale_after)
         self._active = np.zeros(n, bool)
-        # how many performers stream (all six sites seen) and how many of them sent anything
-        # since the last step: ``due`` is asked after every packet, and until every one
-        # has, the full check cannot pass
-        self._n_active = self._n_touched = 0
-        self._fast_grid = False
         self._stale_after = stale_after
         self._started = False                      # the stream has had its first reset
         self._cal_key = None
-        self.next_t: float | None = None
         self.events: list[EngineEvent] = []
         self.stats = {"samples": 0, "unrouted": 0, "dropped": 0, "steps": 0, "nonfinite": 0}
         self.profile = StageTimes()
@@ -190,16 +179,7 @@ class Engine:
                 continue
             p, site = hit
             if p.assembler.push(site, s, now):
-                i = p.index
-                was_fresh, was_active = self._fresh[i] != 0, self._seen[i] == ALL_SITES
-                self._fresh[i] |= 1 << site
-                self._seen[i] |= 1 << site
-                self._arrival[i, site] = now
-                if not was_active and self._seen[i] == ALL_SITES:
-                    self._n_active += 1
-                    self._n_touched += 1
-                elif was_active and not was_fresh:
-                    self._n_touched += 1
+                self.pacer.sample(p.index, site, now)
             else:
                 self.stats["dropped"] += 1
 
@@ -235,50 +215,18 @@ class Engine:
         p.last_state = c.state
         self.events.append(CalibrationProgress(p.cfg.id, c.state, c.remaining_s, message or c.reason))
 
-    # -- pacing -------------------------------------------------------------------------
-
-    def _all_fresh(self, now: float) -> bool:
-        """Every streaming site of every active performer has a new sample, and they belong
-        to one burst: a frame's samples all arrived within half a period. (Stepping inline
-        at the first sample of the next burst, with the rest of the batch a period old,
-        would otherwise lock the steps onto the wrong phase, a period late for all but one.)"""
-        if self._n_touched < self._n_active or self._n_active == 0:
-            return False
-        active = self._seen == ALL_SITES
-        live = (now - self._arrival) <= self._stale_after
-        need = (live * _BITS).sum(-1)
-        if not (((self._fresh & need) == need)[active].all() and (need[active] > 0).all()):
-            return False
-        t = self._arrival[active][live[active]]
-        return bool(t.max() - t.min() <= self.period / 2)
+    # -- pacing (pacing.Pacer) ---------------------------------------------------------
 
     def due(self, now: float) -> bool:
-        if self.next_t is None:
-            return self._all_fresh(now)
-        if now >= self.next_t + self.period / 4:
-            return True
-        if self._all_fresh(now):
-            return now >= self.next_t - (0.0 if self._fast_grid else self.period / 4)
-        return False
+        return self.pacer.due(now)
 
     def wakeup(self, now: float) -> float:
         """When ``due`` may turn true without new input."""
-        if self.next_t is None:
-            return now + self.period
-        if self._all_fresh(now):
-            return self.next_t - (0.0 if self._fast_grid else self.period / 4)
-        return self.next_t + self.period / 4
+        return self.pacer.wakeup(now)
 
-    def _advance(self, now: float) -> None:
-        late = self.next_t is not None and now >= self.next_t + self.period / 4
-        if self.next_t is None or (not late and not self._fast_grid):
-            self.next_t = now + self.period            # lock onto the sensors' phase
-        else:
-            self.next_t += self.period                 # keep the grid
-            if self.next_t < now - self.period:        # overran: resync, never burst
-                self.next_t = now + self.period
-        self._fresh[:] = 0
-        self._n_touched = 0
+    @property
+    def next_t(self) -> float | None:
+        return self.pacer.next_t
 
     # -- the frame ----------------------------------------------------------------------
 
@@ -288,7 +236,7 @@ class Engine:
         frame waited between its last sample and this call."""
         prof = self.profile
         prof.begin(now, handoff_s)
-        self._advance(now)
+        self.pacer.advance(now)
         self.stats["steps"] += 1
         ori_q, acc, state = self._assemble(now)
         prof.mark("assemble")
@@ -329,7 +277,7 @@ class Engine:
         self._active |= newly
         if self._active.any():
             rate = np.sort(rows.rate_hz()[self._active], axis=1)[:, 2:4].mean(1).min()  # median of 6
-            self._fast_grid = bool(rate > 1.25 * self.fps)
+            self.pacer.fast_grid = bool(rate > 1.25 * self.fps)
         return ori_q, acc, (degraded, t_last)
 
     def _run_calibrators(self, now: float) -> None:
