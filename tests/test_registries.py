@@ -181,3 +181,10 @@ def test_example_config_has_every_option_and_loads(tmp_path):
             assert set(spec.options) <= set(d), d["type"]
     for kind, o in zip(("vmc", "vrchat"), cfg.outputs):
         assert set(get_output(kind).options) <= set(o)
+
+
+def test_a_busy_input_port_says_what_to_do():
+    import errno
+    from fip_bridge.server.wiring import _why
+    why = _why({"port": 6969}, OSError(errno.EADDRINUSE, "Address already in use"))
+    assert "UDP port 6969 is in use" in why and "port=" in why

@@ -214,6 +214,29 @@ def test_vrchat_over_udp():
     assert len(bundled) == 1 and len(bundled[0]) < 1500
 
 
+def test_vrchat_with_osc4py3_a_second_decoder():
+    """The same frame decoded by osc4py3 (an OSC implementation unrelated to python-osc):
+    every message is a 3-float ``,fff`` as VRChat's page specifies, values as documented."""
+    osc = pytest.importorskip("osc4py3.oscbuildparse")
+    pose = sample_pose()
+
+    async def main():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+            rx.bind(("127.0.0.1", 0))
+            rx.settimeout(2)
+            out = await vrchat.VRChatOutput.open("127.0.0.1", rx.getsockname()[1], max_hz=None)
+            assert out.submit(pose, None, 0.0)
+            await asyncio.sleep(0.05)
+            got = [rx.recv(2048) for _ in range(16)]
+            out.close()
+        return got
+
+    msgs = [osc.decode_packet(d) for d in asyncio.run(main())]
+    assert all(m.typetags == ",fff" for m in msgs)
+    got = [(m.addrpattern, tuple(m.arguments)) for m in msgs]
+    _check_trackers(got, pose, {k: v for k, v in VRCHAT_DOCUMENTED.items() if k != "head"})
+
+
 def test_vrchat_trackers_are_configurable_from_the_command_line_spec():
     from fip_bridge.server.config import ConfigError, _endpoint, parse_spec
     d = _endpoint(parse_spec("vrchat:trackers=hip+left_knee+right_knee,port=9000"), "--output", 0)
