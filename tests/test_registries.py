@@ -188,3 +188,25 @@ def test_a_busy_input_port_says_what_to_do():
     from fip_bridge.server.wiring import _why
     why = _why({"port": 6969}, OSError(errno.EADDRINUSE, "Address already in use"))
     assert "UDP port 6969 is in use" in why and "port=" in why
+
+
+def test_calibration_results_reach_the_terminal(caplog):
+    """Each calibration state is said once in the log (the terminal), a failure with what to do."""
+    import logging
+    from fip_bridge.server.wiring import InputsOutputs
+
+    class Wired(InputsOutputs):
+        def _cal_path(self, pid):
+            return None
+
+    w = Wired()
+    with caplog.at_level(logging.INFO, logger="fip_bridge.server"):
+        w._say_calibration(0, "countdown", 3.0, "")
+        w._say_calibration(0, "countdown", 2.0, "")      # the same state: not repeated
+        w._say_calibration(0, "failed", 0.0, "moved during the hold: a sensor turned 10.5 deg")
+        w._say_calibration(0, "done", 0.0, "")
+    text = [r.getMessage() for r in caplog.records]
+    assert len(text) == 3 and "get into the T-pose" in text[0]
+    assert "calibration failed: moved during the hold: a sensor turned 10.5 deg" in text[1]
+    assert "stand still" in text[1] and "--calibrate" in text[1]
+    assert text[2] == "performer 0: calibrated"
