@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Train the shipped model's recipe, its ablations and the peer on a CUDA machine, and score
+# every checkpoint on the honest test (performers never trained on, realistic sensors).
+#
+#   bash examples/train_gpu.sh OUT [SEEDS] [EPOCHS]
+#
+# OUT gets dataset/ (unless DATA= points at one), one checkpoint per row and seed
+# (ROW-sSEED.pt with its .metrics.jsonl / .png), eval-ROW-sSEED.json, and summary.json
+# (mean and spread over seeds per row). Runs one process per GPU under torchrun.
+# Everything is resumable: run the same command again after an interruption.
+# Environment: DEVICE (default cuda), ROWS (default "none no-shape mlp-ik no-shared-integral
+# add-shape transpose"), GPUS (default: all visible), MOCAP (default ../shared/mocap).
+set -euo pipefail
+OUT=${1:?usage: train_gpu.sh OUT [SEEDS] [EPOCHS]}
+SEEDS=${2:-"0 1"}
+EPOCHS=${3:-12}
+DEVICE=${DEVICE:-cuda}
+ROWS=${ROWS:-"none no-shape mlp-ik no-shared-integral add-shape transpose"}
+MOCAP=${MOCAP:-../shared/mocap}
+mkdir -p "$OUT"
+DATA=${DATA:-$OUT/dataset}
+if [ "$DEVICE" = cuda ]; then
+    GPUS=${GPUS:-$(python3 -c "import torch; print(max(1, torch.cuda.device_count()))")}
+    AMP=--amp
+else
+    GPUS=${GPUS:-1}
+    AMP=
+fi
+
+if [ ! -f "$DATA/manifest.json" ]; then
+    fip-bridge dataset build --out "$DATA" --source "$MOCAP"/*.tar.xz --mirror \
+        --acc-smoothing 1 2 4 --bodies 1 --workers "$(nproc)" --quiet
+fi
+
+for row in $ROWS; do
+    for seed in $SEEDS; do
+        ck="$OUT/$row-s$seed.pt"
+        arch=fip; ablation=$row
+        if [ "$row" = transpose ]; then arch=transpose; ablation=none; fi
+        resume=; [ -f "${ck%.pt}.train.pt" ] && resume=--resume
+        torchrun --standalone --nproc_per_node "$GPUS" -m fip_bridge.cli train --data "$DATA" \
+            --out "$ck" --arch "$arch" --ablation "$ablation" --seed "$seed" \
+            --epochs "$EPOCHS" --device "$DEVICE" $AMP $resume --quiet
+        for n in 1 4; do   # realistic (instantaneous) and smoothed sensors
+            fip-bridge evaluate --checkpoint "$ck" --data "$DATA" --split test \
+                --acc-smoothing "$n" --json --quiet > "$OUT/eval-$row-s$seed-n$n.json"
+        done
+    done
+done
+
+python3 - "$OUT" <<'EOF'
+import glob, json, os, statistics, sys
+out = sys.argv[1]
+rows = {}
+for f in sorted(glob.glob(os.path.join(out, "eval-*.json"))):
+    row, seed, n = os.path.basename(f)[5:-5].rsplit("-", 2)
+    r = json.load(open(f))
+    rows.setdefault(f"{row} {n}", []).append({k: r[k] for k in ("SIP", "Ang", "Pos", "Jitter")})
+summary = {k: {m: (round(statistics.mean(v[m] for v in runs), 3),
+                   round(statistics.pstdev(v[m] for v in runs), 3)) for m in runs[0]}
+           for k, runs in rows.items()}
+json.dump(summary, open(os.path.join(out, "summary.json"), "w"), indent=2)
+for k, v in summary.items():
+    print(f"{k:28s}", "  ".join(f"{m} {a:.2f}±{s:.2f}" for m, (a, s) in v.items()))
+EOF
