@@ -297,10 +297,10 @@ class Engine:
     def _calibrated(self, ori_q: np.ndarray, acc: np.ndarray):
         """``Calibration.apply`` for all performers at once (float32): the terms are
         stacked once per change of any performer's calibration."""
-        cals = [p.calibration or _IDENTITY for p in self.performers]
-        key = tuple(map(id, cals))
-        if self._cal_key != key:
-            self._cal_key = key
+        cals = tuple(p.calibration or _IDENTITY for p in self.performers)
+        # by identity, holding them: a freed calibration's id can never be mistaken for a new one's
+        if self._cal_key is None or any(a is not b for a, b in zip(cals, self._cal_key)):
+            self._cal_key = cals
             self._w = np.stack([c.world2body.numpy() for c in cals]).astype(np.float32)[:, None]
             self._wt = np.swapaxes(self._w[:, 0], -1, -2)
             self._s = np.stack([c.sensor2bone.numpy() for c in cals]).astype(np.float32)
