@@ -118,8 +118,7 @@ async def memory(url: str, port: int, pid: int, broadcasts: int) -> dict:
     await asyncio.sleep(2.0)
     before = rss_mb(pid)
     senders = [await connect(url) for _ in range(10)]
-    cmd = proto.encode_client(proto.SetMeasurements(0, {"sex": 0, "height": 1.8, "arm": 0.5,
-                                                        "leg": 0.85}))
+    cmd = proto.encode_client(proto.SetMeasurements(0, (0, 1.8, 0.5, 0.85)))
     peak, t0 = before, time.monotonic()
     per = broadcasts // len(senders)
     for k in range(per):                       # 10 senders x 150 msg/s: inside the budget

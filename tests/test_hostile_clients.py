@@ -159,13 +159,35 @@ def test_a_flooding_client_is_closed_and_the_others_keep_their_frames(ckpt):
         return server, code, errors
     server, code, errors = asyncio.run(main())
     assert code == 1008 and server.stats["rate_limited"] == 1
-    assert errors.count("rate_limited") <= 1 and server.stats["bad_messages"] <= C.MSG_BURST + 50
+    # closed within seconds: its burst, then a few seconds of its rate at most
+    assert errors.count("rate_limited") <= 1
+    assert server.stats["bad_messages"] <= C.MSG_BURST + 5 * C.MSG_RATE
+
+
+def test_a_client_over_its_command_budget_is_closed(ckpt, monkeypatch):
+    """State changes cost milliseconds each: a burst of 40 is fine, then 20 a second (here
+    next to nothing, so the count does not depend on this machine's speed)."""
+    monkeypatch.setattr(C, "COMMAND_RATE", 1e-6)
+
+    async def main():
+        async with serving(ckpt) as server, WsClient(server.port) as c:
+            cmd = proto.SetMeasurements(0, (0, 1.8, 0.5, 0.85))
+            with contextlib.suppress(ConnectionClosed):
+                for _ in range(int(C.COMMAND_BURST) + 5):
+                    await c.send(cmd)
+            await until(lambda: c.ws.close_code is not None)
+        return server, c
+    server, c = asyncio.run(main())
+    kinds = [m.get("code", m["type"]) for m in c.messages if m["type"] in ("ack", "error")]
+    assert c.ws.close_code == 1008 and server.stats["rate_limited"] == 1
+    assert kinds.count("ack") == C.COMMAND_BURST
+    assert kinds[-1] == "rate_limited" and kinds.count("rate_limited") == 1
 
 
 def test_never_reading_clients_keep_bounded_queues_and_are_disconnected(ckpt, monkeypatch):
     """Finding 3: with 20 never-reading clients, every set_measurements grew every queue by
     one ``performers`` message, and clients that never read were never disconnected."""
-    monkeypatch.setattr(C, "STALL_S", 1.5)
+    monkeypatch.setattr(C, "STALL_S", 60.0)   # first the queues, then the disconnect
 
     async def main():
         async with serving(ckpt, queue=8) as server:
@@ -176,21 +198,26 @@ def test_never_reading_clients_keep_bounded_queues_and_are_disconnected(ckpt, mo
                     socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
                 c.positions = True
             watched = list(server.clients)
-            senders = [await connect(f"ws://127.0.0.1:{server.port}/ws") for _ in range(5)]
-            cmd = proto.encode_client(proto.SetMeasurements(0, {"sex": 0, "height": 1.8,
-                                                                "arm": 0.5, "leg": 0.85}))
-            for k in range(300):      # 1,500 commands, each a performers broadcast
+            senders = [await WsClient(server.port).__aenter__() for _ in range(5)]  # they read
+            cmd = proto.SetMeasurements(0, (0, 1.8, 0.5, 0.85))
+            for k in range(100):      # 500 commands, each a performers broadcast, in budget
                 await asyncio.gather(*(s.send(cmd) for s in senders))
-            await asyncio.sleep(0.3)
+                if k >= 30:
+                    await asyncio.sleep(1 / 18)
+            await until(lambda: sum(m["type"] == "ack" for s in senders for m in s.messages) == 500, 30)
             longest = max(len(c.queue) for c in watched)
-            await until(lambda: server.stats["stalled"] >= 20, 20)
+            coalesced = min(c.dropped_control for c in watched)
+            monkeypatch.setattr(C, "STALL_S", 1.5)
+            await until(lambda: not set(watched) & server.clients, 20)
+            assert server.stats["stalled"] == 20 and len(server.clients) == 5
             for s in senders:
-                await s.close()
+                await s.__aexit__(None, None, None)
             for r in raws:
                 r.close()
-            return server, longest
-    server, longest = asyncio.run(main())
+            return server, longest, coalesced
+    server, longest, coalesced = asyncio.run(main())
     assert longest <= 8 + C.MAX_REPLIES + 3, longest
+    assert coalesced > 300         # the broadcasts happened, and each replaced the last
     assert server.stats["rate_limited"] == 0
 
 

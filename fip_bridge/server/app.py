@@ -38,7 +38,8 @@ from websockets.exceptions import ConnectionClosed
 from ..outputs import protocol as proto
 from ..outputs.frame_codec import FrameEncoder, finish
 from ..sensors.calibration import Calibration
-from .clients import (BYTE_RATE, MSG_RATE, STALL_S, Client, RateLog, origin_allowed,
+from .clients import (BYTE_RATE, COMMAND_RATE, MSG_RATE, SERVER_COMMAND_BURST,
+                      SERVER_COMMAND_RATE, STALL_S, Budget, Client, RateLog, origin_allowed,
                       route_pythonosc_logs, viewer_response)
 from .config import ServerConfig
 from .engine import Engine, EngineError
@@ -72,7 +73,7 @@ class Server(InputsOutputs):
         self.stats = {"frames": 0, "steps": 0, "clients_total": 0, "refused": 0,
                       "bad_messages": 0, "input_errors": 0, "step_ms_max": 0.0,
                       "input_commands": 0, "bad_commands": 0, "refused_origin": 0,
-                      "rate_limited": 0, "stalled": 0}
+                      "rate_limited": 0, "stalled": 0, "busy_commands": 0}
         self.step_times: deque[float] = deque(maxlen=120)   # seconds per step, the last 2 s (status)
         self.latencies: deque[int] = deque(maxlen=120)
         self._encoder = FrameEncoder()
@@ -82,6 +83,7 @@ class Server(InputsOutputs):
         self._tasks: list[asyncio.Task] = []
         self._ws = None
         self._ratelog = RateLog()
+        self._commands = Budget(SERVER_COMMAND_RATE, SERVER_COMMAND_BURST)
         self._bad_seen: dict[str, int] = {}
         self.port: int | None = None
         self.on_frame_sent = None     # bench hook: called on the loop after a frame is written
@@ -250,9 +252,11 @@ class Server(InputsOutputs):
             c.put(msg)
 
     def _broadcast_performers(self) -> None:
-        infos = self.engine.infos()
-        for c in self.clients:
-            c.put(proto.encode_performers(infos, c.convention), key="performers")
+        infos, by_convention = self.engine.infos(), {}
+        for c in self.clients:  # encoded once per convention, not per client
+            if c.convention not in by_convention:
+                by_convention[c.convention] = proto.encode_performers(infos, c.convention)
+            c.put(by_convention[c.convention], key="performers")
 
     async def _status_loop(self) -> None:
         last_steps, last_t = self.stats["steps"], self.clock()
@@ -264,7 +268,8 @@ class Server(InputsOutputs):
             self._report_bad_input()
             if self._profile_path is not None:
                 self.engine.profile.save(self._profile_path)
-            for c in [c for c in self.clients if c.stalled(self.clock())]:
+            for c in [c for c in self.clients if c.stalled(self.clock()) and not c.aborted]:
+                c.aborted = True
                 self.stats["stalled"] += 1
                 self._ratelog("stalled", "disconnecting a client that has read nothing for %g s",
                               STALL_S)
@@ -317,7 +322,9 @@ class Server(InputsOutputs):
                 if not client.admit(len(msg), self.clock()):
                     await self._over_budget(client, pump)
                     break
-                self._on_message(client, msg)
+                if not self._on_message(client, msg):
+                    await self._over_budget(client, pump)
+                    break
                 if pump.done():
                     break
                 await asyncio.sleep(0)  # one message per loop turn: a flood cannot hold the loop
@@ -330,27 +337,37 @@ class Server(InputsOutputs):
 
     async def _over_budget(self, client: Client, pump: asyncio.Task) -> None:
         self.stats["rate_limited"] += 1
-        self._ratelog("rate", "closing a client over its message budget (%g msg/s, %g KiB/s)",
-                      MSG_RATE, BYTE_RATE / 1024)
+        self._ratelog("rate", "closing a client over its budget (%g msg/s, %g KiB/s, %g "
+                      "commands/s)", MSG_RATE, BYTE_RATE / 1024, COMMAND_RATE)
         await client.close_over_budget(pump)
 
-    def _on_message(self, client: Client, data) -> None:
+    def _on_message(self, client: Client, data) -> bool:
+        """Handle one client message; False: the client is past its command budget. State
+        changes (calibrate, yaw reset, measurements, assign) cost milliseconds each, so they
+        have their own budgets, per client and for the whole server."""
         try:
             cmd = proto.decode_client(data)
         except proto.ProtocolError as e:
             self.stats["bad_messages"] += 1
             client.put(proto.encode_error(e.code, e.message, e.id))
-            return
+            return True
         if isinstance(cmd, proto.Subscribe):
             client.performers, client.convention = cmd.performers, cmd.convention
             client.status, client.positions = cmd.status, cmd.positions
             client.put(proto.encode_ack(cmd.id, "subscribe"))
         elif isinstance(cmd, proto.Ping):
             client.put(proto.encode_pong(cmd.t_us, int(self.clock() * 1e6)))
+        elif not client.commands.take(1.0, self.clock()):
+            return False                         # past its command budget: closed
+        elif not self._commands.take(1.0, self.clock()):
+            self.stats["busy_commands"] += 1     # many clients at once: refuse, stay open
+            client.put(proto.encode_error("rate_limited", "the server is applying too many "
+                                          "commands; try again in a moment", cmd.id))
         elif isinstance(cmd, proto.Assign):
             self._assign_request(client, cmd)   # wiring.py: interactive site assignment
         else:
             self._apply(cmd, client)
+        return True
 
     def _apply(self, cmd, client: Client | None) -> None:
         now = self.clock()

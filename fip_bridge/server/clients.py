@@ -27,6 +27,8 @@ log = logging.getLogger("fip_bridge.server")
 # pinging, far below a flood. Beyond them: one error, then close 1008.
 MSG_RATE, MSG_BURST = 200.0, 400.0                 # messages per second
 BYTE_RATE, BYTE_BURST = 512 * 1024.0, 1024 * 1024.0  # bytes per second
+COMMAND_RATE, COMMAND_BURST = 20.0, 40.0   # state changes per second (ms of work each)
+SERVER_COMMAND_RATE, SERVER_COMMAND_BURST = 100.0, 200.0   # all clients together
 MAX_REPLIES = 32      # acks, errors, pongs waiting per client; the oldest dropped beyond
 STALL_S = 5.0         # nothing sent for this long while messages wait: disconnected
 SEND_BUFFER = 128 * 1024  # per client socket (Linux doubles it): a few seconds of frames
@@ -66,8 +68,10 @@ class Client:
         self.dropped_control = 0  # replies beyond the cap and replaced keyed messages
         self.sent = 0
         self.last_sent = clock()
+        self.aborted = False      # disconnected as stalled; the handler is finishing
         self.msgs = Budget(MSG_RATE, MSG_BURST)
         self.bytes = Budget(BYTE_RATE, BYTE_BURST)
+        self.commands = Budget(COMMAND_RATE, COMMAND_BURST)
         self.performers: tuple[int, ...] | None = None
         self.convention, self.status, self.positions = "unity", False, False
 
@@ -92,8 +96,8 @@ class Client:
         await asyncio.gather(pump, return_exceptions=True)
         try:
             await asyncio.wait_for(self.ws.send(proto.encode_error(
-                "rate_limited", f"more than {MSG_RATE:g} messages or {BYTE_RATE / 1024:g} KiB "
-                "per second; closing")), 1.0)
+                "rate_limited", f"more than {MSG_RATE:g} messages, {BYTE_RATE / 1024:g} KiB or "
+                f"{COMMAND_RATE:g} commands per second; closing")), 1.0)
             await self.ws.close(1008, "message rate limit")
         except (ConnectionClosed, asyncio.TimeoutError):
             self.ws.transport.abort()
