@@ -9,15 +9,22 @@ A sensor feeder (its own process) sends the project's UDP packets at 60 Hz. Then
    processes (1-byte invalid messages as fast as possible, reconnecting whenever closed;
    64 KiB messages likewise; pings at 190/s, just inside the budget), and the time from
    connect to ``hello`` of a new client every 0.25 s meanwhile;
-2. memory: 20 clients that never read (2 KiB receive windows), then ``--broadcasts``
-   ``set_measurements`` (each a ``performers`` broadcast) from 10 well-behaved senders;
-   the server's RSS (``/proc/PID/status``) before, at its peak and after.
+2. memory: 20 clients that never read (2 KiB receive windows; each one the server
+   disconnects as stalled is replaced at once, so 20 are connected throughout), then
+   ``--broadcasts`` ``set_measurements`` (each a ``performers`` broadcast to every client)
+   from 20 senders inside their budgets (5/s each: the server applies at most 100 state
+   changes a second); the server's RSS (``/proc/PID/status``) before, at its peak and after.
+
+``--phase flood`` or ``memory`` runs one (the flood phase is the timing-sensitive one: run
+it as ``bash /tmp/team/quiet.sh python tests/hostile_bench.py --phase flood`` on a shared
+machine).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import multiprocessing as mp
 import socket
 import statistics
@@ -107,43 +114,65 @@ async def frame_rate(url: str, seconds: float, probe: bool) -> tuple[float, list
     return fps, hellos
 
 
+def never_reader(port: int) -> socket.socket:
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
+    s.connect(("127.0.0.1", port))
+    s.sendall(HANDSHAKE)
+    s.setblocking(False)
+    return s
+
+
+def server_side_ports(ws_port: int) -> set[int]:
+    """Remote ports of the server's established connections (``/proc/net/tcp``): a client
+    the server aborted while its window was full may never see the reset itself."""
+    out = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        f = line.split()
+        if f[3] == "01" and int(f[1].split(":")[1], 16) == ws_port:
+            out.add(int(f[2].split(":")[1], 16))
+    return out
+
+
 async def memory(url: str, port: int, pid: int, broadcasts: int) -> dict:
-    raws = []
-    for _ in range(20):
-        s = socket.socket()
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
-        s.connect(("127.0.0.1", port))
-        s.sendall(HANDSHAKE)
-        raws.append(s)
+    raws = [never_reader(port) for _ in range(20)]
+    replaced = 0
     await asyncio.sleep(2.0)
     before = rss_mb(pid)
-    senders = [await connect(url) for _ in range(10)]
+    senders = []
+    for _ in range(20):
+        ws = await connect(url)
+        senders.append((ws, asyncio.create_task(_drain(ws))))
     cmd = proto.encode_client(proto.SetMeasurements(0, (0, 1.8, 0.5, 0.85)))
-    peak, t0 = before, time.monotonic()
-    per = broadcasts // len(senders)
-    for k in range(per):                       # 10 senders x 150 msg/s: inside the budget
-        await asyncio.gather(*(s.send(cmd) for s in senders))
-        if k % 50 == 0:
+    peak, t0, rounds = before, time.monotonic(), broadcasts // len(senders)
+    for k in range(rounds):                    # 20 senders x 5/s: the server's 100/s
+        await asyncio.gather(*(ws.send(cmd) for ws, _ in senders))
+        if k % 5 == 0:
             peak = max(peak, rss_mb(pid))
-        await asyncio.sleep(max(0.0, t0 + (k + 1) / 150 - time.monotonic()))
+            held = server_side_ports(port)
+            for i, r in enumerate(raws):       # keep 20 never-reading clients connected
+                if r.getsockname()[1] not in held:
+                    r.close()
+                    raws[i] = never_reader(port)
+                    replaced += 1
+        await asyncio.sleep(max(0.0, t0 + (k + 1) / 5.0 - time.monotonic()))
     sent_s = time.monotonic() - t0
     await asyncio.sleep(1.0)
     peak = max(peak, rss_mb(pid))
     after = rss_mb(pid)
-    open_raws = 0
-    for r in raws:   # still connected? (a peer that has been disconnected reads EOF/RST)
-        r.setblocking(False)
-        try:
-            open_raws += r.recv(1, socket.MSG_PEEK) != b""
-        except BlockingIOError:
-            open_raws += 1
-        except OSError:
-            pass
+    for ws, t in senders:
+        t.cancel()
+        await ws.close()
+    for r in raws:
         r.close()
-    for s in senders:
-        await s.close()
     return {"before": before, "peak": peak, "after": after, "seconds": sent_s,
-            "broadcasts": per * len(senders), "never_reading_still_open": open_raws}
+            "broadcasts": rounds * len(senders), "replaced": replaced}
+
+
+async def _drain(ws) -> None:
+    with contextlib.suppress(ConnectionClosed):
+        async for _ in ws:
+            pass
 
 
 def main() -> int:
@@ -151,6 +180,7 @@ def main() -> int:
     ap.add_argument("--checkpoint", default="default")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--broadcasts", type=int, default=10_000)
+    ap.add_argument("--phase", choices=["all", "flood", "memory"], default="all")
     args = ap.parse_args()
     ws_port, udp_port = free_port(), free_port(socket.SOCK_DGRAM)
     tmp = Path(tempfile.mkdtemp())
@@ -167,29 +197,15 @@ def main() -> int:
         procs[-1].start()
         url = f"ws://127.0.0.1:{ws_port}/ws"
         time.sleep(2.0)
-        alone, _ = asyncio.run(frame_rate(url, args.seconds, probe=False))
-        _, quiet_hellos = asyncio.run(frame_rate(url, 3.0, probe=True))
-        closed = mp.Value("i", 0)
-        for kind in ("tiny", "big", "ping"):
-            procs.append(mp.Process(target=flooder, args=(url, kind, closed), daemon=True))
-            procs[-1].start()
-        time.sleep(1.0)
-        flooded, hellos = asyncio.run(frame_rate(url, args.seconds, probe=True))
-        for p in procs[1:]:
-            p.terminate()
-        hs = sorted(hellos)
-        print(f"frame rate of a good client: alone {alone:.1f} fps; next to 3 flooders "
-              f"{flooded:.1f} fps ({closed.value} flooding connections closed by the server)")
-        print(f"connect -> hello of a new client: quiet median {statistics.median(quiet_hellos):.1f} ms; "
-              f"flooded median {statistics.median(hs):.1f} ms, p90 {hs[int(0.9 * (len(hs) - 1))]:.1f} "
-              f"ms, max {hs[-1]:.1f} ms over {len(hs)} connects")
-        time.sleep(1.0)
-        m = asyncio.run(memory(url, ws_port, srv.pid, args.broadcasts))
-        print(f"RSS with 20 never-reading clients through {m['broadcasts']} broadcasts "
-              f"({m['seconds']:.1f} s): before {m['before']:.1f} MB, peak {m['peak']:.1f} MB "
-              f"(+{m['peak'] - m['before']:.1f}), after {m['after']:.1f} MB "
-              f"(+{m['after'] - m['before']:.1f}); never-reading clients still connected at the "
-              f"end: {m['never_reading_still_open']} of 20")
+        if args.phase in ("all", "flood"):
+            flood(url, args.seconds, procs)
+        if args.phase in ("all", "memory"):
+            m = asyncio.run(memory(url, ws_port, srv.pid, args.broadcasts))
+            print(f"RSS with 20 never-reading clients through {m['broadcasts']} broadcasts "
+                  f"({m['seconds']:.1f} s; {m['replaced']} stalled ones disconnected by the server "
+                  f"and replaced): before {m['before']:.1f} MB, peak {m['peak']:.1f} MB "
+                  f"(+{m['peak'] - m['before']:.1f}), after {m['after']:.1f} MB "
+                  f"(+{m['after'] - m['before']:.1f})")
         log = (tmp / "err.log").read_text().splitlines()
         print(f"server log: {len(log)} lines; last: {log[-1] if log else ''}")
     finally:
@@ -198,6 +214,26 @@ def main() -> int:
         srv.terminate()
         srv.wait(15)
     return 0
+
+
+def flood(url: str, seconds: float, procs: list) -> None:
+    alone, _ = asyncio.run(frame_rate(url, seconds, probe=False))
+    _, quiet_hellos = asyncio.run(frame_rate(url, 3.0, probe=True))
+    closed = mp.Value("i", 0)
+    for kind in ("tiny", "big", "ping"):
+        procs.append(mp.Process(target=flooder, args=(url, kind, closed), daemon=True))
+        procs[-1].start()
+    time.sleep(1.0)
+    flooded, hellos = asyncio.run(frame_rate(url, seconds, probe=True))
+    for p in procs[1:]:
+        p.terminate()
+    del procs[1:]
+    hs = sorted(hellos)
+    print(f"frame rate of a good client: alone {alone:.1f} fps; next to 3 flooders "
+          f"{flooded:.1f} fps ({closed.value} flooding connections closed by the server)")
+    print(f"connect -> hello of a new client: quiet median {statistics.median(quiet_hellos):.1f} ms; "
+          f"flooded median {statistics.median(hs):.1f} ms, p90 {hs[int(0.9 * (len(hs) - 1))]:.1f} "
+          f"ms, max {hs[-1]:.1f} ms over {len(hs)} connects")
 
 
 if __name__ == "__main__":
