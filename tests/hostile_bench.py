@@ -6,7 +6,7 @@ on a shared machine are reported, not asserted).
 A sensor feeder (its own process) sends the project's UDP packets at 60 Hz. Then:
 
 1. flood: a good client's frame rate over ``--seconds``, alone and next to three flooding
-   processes (1-byte invalid messages as fast as possible, reconnecting whenever closed;
+   processes (niced, see ``flooder``) (1-byte invalid messages as fast as possible, reconnecting whenever closed;
    64 KiB messages likewise; pings at 190/s, just inside the budget), and the time from
    connect to ``hello`` of a new client every 0.25 s meanwhile;
 2. memory: 20 clients that never read (2 KiB receive windows; each one the server
@@ -26,6 +26,7 @@ import argparse
 import asyncio
 import contextlib
 import multiprocessing as mp
+import os
 import socket
 import statistics
 import subprocess
@@ -72,6 +73,10 @@ def feeder(port: int) -> None:
 
 
 def flooder(url: str, kind: str, closed) -> None:
+    # niced: on a real network the attacker's CPU is not the server's; on this machine the
+    # flooders' own Python loops would otherwise take the cores the server needs
+    os.nice(19)
+
     async def main():
         msg = {"tiny": b"\xc1", "big": b"\xc1" * 65_000,
                "ping": proto.encode_client(proto.Ping(1))}[kind]
