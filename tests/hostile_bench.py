@@ -223,7 +223,7 @@ def main() -> int:
 
 def flood(url: str, seconds: float, procs: list) -> None:
     alone, _ = asyncio.run(frame_rate(url, seconds, probe=False))
-    _, quiet_hellos = asyncio.run(frame_rate(url, 3.0, probe=True))
+    probed, quiet_hellos = asyncio.run(frame_rate(url, 5.0, probe=True))
     closed = mp.Value("i", 0)
     for kind in ("tiny", "big", "ping"):
         procs.append(mp.Process(target=flooder, args=(url, kind, closed), daemon=True))
@@ -234,7 +234,8 @@ def flood(url: str, seconds: float, procs: list) -> None:
         p.terminate()
     del procs[1:]
     hs = sorted(hellos)
-    print(f"frame rate of a good client: alone {alone:.1f} fps; next to 3 flooders "
+    print(f"frame rate of a good client: alone {alone:.1f} fps; with a new client every "
+          f"0.25 s {probed:.1f} fps; with those and 3 flooders "
           f"{flooded:.1f} fps ({closed.value} flooding connections closed by the server)")
     print(f"connect -> hello of a new client: quiet median {statistics.median(quiet_hellos):.1f} ms; "
           f"flooded median {statistics.median(hs):.1f} ms, p90 {hs[int(0.9 * (len(hs) - 1))]:.1f} "
