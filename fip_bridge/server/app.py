@@ -77,6 +77,7 @@ class Server(InputsOutputs):
         self.step_times: deque[float] = deque(maxlen=120)   # seconds per step, the last 2 s (status)
         self.latencies: deque[int] = deque(maxlen=120)
         self._encoder = FrameEncoder()
+        self._send_open = False
         self._profile_path = os.environ.get("FIP_BRIDGE_PROFILE") or None
         self._stop = asyncio.Event()
         self._kick = asyncio.Event()
@@ -198,6 +199,7 @@ class Server(InputsOutputs):
         self._events()
         sent = self._send_frames(poses, now)
         self.engine.profile.mark("encode")
+        self._send_open = bool(poses)
         done = self.clock()
         self.stats["steps"] += 1
         self.step_times.append(done - now)
@@ -212,6 +214,13 @@ class Server(InputsOutputs):
                 if int(d.get("performer", 0)) == pose.performer:
                     self._submit(d, out, pose, done)
         self._kick.set()  # the driver re-reads the next deadline
+
+    def _frame_written(self) -> None:
+        if self._send_open:  # the frame's first message on a socket: the profile's "send"
+            self._send_open = False
+            self.engine.profile.mark("send")
+        if self.on_frame_sent is not None:
+            self.on_frame_sent()
 
     def _send_frames(self, poses, now: float) -> float:
         """Every pose's ``frame`` message, encoded once per (convention, positions) that some
@@ -316,7 +325,7 @@ class Server(InputsOutputs):
         self.clients.add(client)
         self.stats["clients_total"] += 1
         client.put(proto.encode_hello(self.engine.infos(), self.cfg.fps), key="hello")
-        pump = asyncio.create_task(client.pump(self.on_frame_sent))
+        pump = asyncio.create_task(client.pump(self._frame_written))
         try:
             async for msg in ws:
                 if not client.admit(len(msg), self.clock()):

@@ -24,7 +24,8 @@ STAGES = (
     "fk",             # world rotations, joint positions, quaternions, the finite check
     "poses",          # one PerformerPose per active performer, flags
     "encode",         # frame messages, once per (performer, convention), into the queues
-)
+    "send",           # -> the first of them written to a client's socket (after "encoded":
+)                     #    in the end-to-end figure, not in the server's latency)
 _INDEX = {s: i for i, s in enumerate(STAGES)}
 
 
