@@ -146,7 +146,7 @@ async def memory(url: str, port: int, pid: int, broadcasts: int) -> dict:
     before = rss_mb(pid)
     senders = []
     for _ in range(20):
-        ws = await connect(url)
+        ws = await connect(url, ping_interval=None)  # a loaded machine may lag 20 s
         senders.append((ws, asyncio.create_task(_drain(ws))))
     cmd = proto.encode_client(proto.SetMeasurements(0, (0, 1.8, 0.5, 0.85)))
     peak, t0, rounds = before, time.monotonic(), broadcasts // len(senders)
