@@ -248,3 +248,31 @@ def test_the_viewer_connects_from_its_own_origin(ckpt):
     head, hello = asyncio.run(main())
     assert head.startswith(b"HTTP/1.1 200") and hello["type"] == "hello"
     json.dumps(hello, default=str)
+
+
+def test_python_osc_warnings_go_through_the_rate_limited_log():
+    """Finding 5: python-osc warns on the root logger, once per bad packet (698 lines from
+    3,797 garbage datagrams); routed, they come out at most once per RateLog period."""
+    import logging
+    import struct
+
+    from pythonosc.osc_bundle import OscBundle
+
+    seen: list[logging.LogRecord] = []
+    handler = logging.Handler()
+    handler.emit = seen.append
+    root = logging.getLogger()
+    root.addHandler(handler)
+    try:
+        f = C.route_pythonosc_logs(C.RateLog(every=60.0))
+        before = f.count
+        garbage = b"#bundle\0" + bytes(8) + struct.pack(">i", 4) + b"abcd"
+        for _ in range(1000):
+            OscBundle(garbage)   # "Could not identify content type" each time
+        logging.getLogger("fip_bridge.test").warning("our own lines still pass")
+    finally:
+        root.removeHandler(handler)
+    ours = [r for r in seen if r.name == "fip_bridge.server"]
+    assert f.count - before == 1000 and len(ours) <= 1
+    assert not [r for r in seen if r.pathname.startswith(C._PYTHONOSC)]
+    assert any(r.getMessage() == "our own lines still pass" for r in seen)
