@@ -247,7 +247,10 @@ measurements = { sex = 1, height = 1.64, arm = 0.5, leg = 0.8 }
     assert p.id == 3 and p.measurements["sex"] == 1.0
     assert p.site_of("udp", "7:left_forearm") == 0 and p.site_of("osc", "head") == 4
     assert p.site_of("osc", "7:left_forearm") is None
-    assert cfg.inputs == [{"type": "udp", "port": 9770, "name": "udp"}]
+    from fip_bridge.sensors.transports import sensor_host
+    # the udp input's own options fill in its defaults: every interface unless told
+    assert cfg.inputs == [{"type": "udp", "port": 9770, "name": "udp", "host": sensor_host(),
+                           "performer": 0}]
 
     class Args:
         host, port, token, fps, calibration_dir, translation = None, 9100, None, None, None, True
@@ -256,7 +259,9 @@ measurements = { sex = 1, height = 1.64, arm = 0.5, leg = 0.8 }
         measurements = None
     cfg2 = apply_overrides(cfg, Args)
     assert cfg2.port == 9100 and cfg2.translation and cfg.port == 9000
-    assert cfg2.inputs[-1] == {"type": "osc", "port": 9771, "name": "o2"}
+    assert cfg2.inputs[-1] == {"type": "osc", "port": 9771, "name": "o2", "host": sensor_host(),
+                               "performer": 0}
+    assert cfg2.outputs[-1]["port"] == 39540 and cfg2.outputs[-1]["rate_hz"] == 60.0
     assert parse_spec("replay:path=a.fiprec,loop=true,speed=2.5") == {
         "type": "replay", "path": "a.fiprec", "loop": True, "speed": 2.5}
     for bad in ({"performer": [{"measurements": {"height": 9.0}}]},
