@@ -27,6 +27,7 @@ import numpy as np
 
 SEQ_KEYS = ("seq_clip", "seq_subject", "seq_corpus", "seq_licence", "seq_body",
             "seq_acc_n", "measurements", "skeleton", "rest_joints")
+OPTIONAL_SEQ_KEYS = ("seq_acc_n",)  # sequences from other writers may lack them
 FRAME_KEYS = ("imu_ori", "imu_acc", "imu_norm", "local_rot", "global_rot", "joint_pos")
 SPLITS = ("train", "val", "test")
 FPS = 60.0
@@ -62,6 +63,8 @@ class ShardWriter:
             "seq_len": lens,
         }
         for k in SEQ_KEYS:
+            if k in OPTIONAL_SEQ_KEYS and not all(k in s for s in self._seqs):
+                continue
             vals = [s[k] for s in self._seqs]
             arrays[k] = np.array(vals) if isinstance(vals[0], str) else np.stack(vals)
         for k in FRAME_KEYS:
