@@ -19,7 +19,8 @@ def _run(args) -> int:
                                  average_shape=args.average_shape, report=args.report,
                                  smpl_model=args.smpl_model, joint_map=args.joint_map,
                                  progress=not (args.quiet or args.json),
-                                 acc_smoothing=args.acc_smoothing, performers=args.performers)
+                                 acc_smoothing=args.acc_smoothing, performers=args.performers,
+                                 corpus=args.corpus, own_only=args.own_only)
     text = result.pop("text")
     print(json.dumps(result) if args.json else text)
     return 0
@@ -41,6 +42,9 @@ def register(sub) -> None:
                    "with a +-N-frame stencil: 1 is instantaneous, as a real IMU (the realistic "
                    "test), 4 the smoothed synthesis of the peers (default: 4 with --source, the "
                    "stored sensors with --data)")
+    p.add_argument("--corpus", help="with --data: only this corpus (e.g. bandai-1)")
+    p.add_argument("--own-only", action="store_true", help="with --data: only the clips as "
+                   "captured (the subject's own skeleton, not mirrored)")
     p.add_argument("--performers", choices=("train", "val", "test"), help="with --source: "
                    "only the performers the dataset builder puts in this split (e.g. test: "
                    "people the shipped model never trained on)")

@@ -51,14 +51,22 @@ def from_record(seq: dict) -> EvalSequence:
 
 
 def dataset_sequences(folder, split: str = "test", limit: int | None = None,
-                      acc_smoothing: int | None = None, seed: int = 0):
+                      acc_smoothing: int | None = None, seed: int = 0,
+                      corpus: str | None = None, own_only: bool = False):
     """A dataset split's sequences; with ``acc_smoothing`` their IMUs are synthesised anew
-    from the poses with that stencil (``None``: the stored ones)."""
+    from the poses with that stencil (``None``: the stored ones). ``corpus`` keeps one
+    corpus; ``own_only`` only the clips as captured (own skeleton, not mirrored)."""
     from .dataset import resynthesize
     from .shards import iter_sequences
-    for i, seq in enumerate(iter_sequences(folder, split)):
-        if limit is not None and i >= limit:
+    count = 0
+    for seq in iter_sequences(folder, split):
+        if corpus is not None and str(seq["seq_corpus"]) != corpus:
+            continue
+        if own_only and (int(seq["seq_body"]) != -1 or str(seq["seq_clip"]).endswith("~mirror")):
+            continue
+        if limit is not None and count >= limit:
             return
+        count += 1
         if acc_smoothing is not None:
             seq["imu_norm"] = resynthesize(seq, acc_smoothing, seed)
         yield from_record(seq)
@@ -241,7 +249,8 @@ def evaluate_checkpoint(path="default", sources=None, data: str | None = None,
                         average_shape: bool = False, report: str | None = None,
                         smpl_model: str | None = None, joint_map: str | None = None,
                         progress: bool = False, acc_smoothing: int | None = None,
-                        performers: str | None = None, **run_kw) -> dict:
+                        performers: str | None = None, corpus: str | None = None,
+                        own_only: bool = False, **run_kw) -> dict:
     """Load a checkpoint (``"default"`` or a path), build or read the evaluation set, score
     it; with ``report`` a folder, also write the per-joint CSV and violin plots there."""
     ckpt = resolve_checkpoint(path)
@@ -249,7 +258,7 @@ def evaluate_checkpoint(path="default", sources=None, data: str | None = None,
     skipped: list[dict] = []
     t0 = time.perf_counter()
     if data is not None:
-        seqs = list(dataset_sequences(data, split, limit, acc_smoothing, seed))
+        seqs = list(dataset_sequences(data, split, limit, acc_smoothing, seed, corpus, own_only))
     elif sources:
         seqs = list(source_sequences(sources, seed, joint_map, limit, smpl_model,
                                      on_error=lambda p, e: skipped.append(
@@ -262,7 +271,8 @@ def evaluate_checkpoint(path="default", sources=None, data: str | None = None,
     result = evaluate_model(model, seqs, average_shape, keep=report is not None,
                             progress=progress, **run_kw)
     result.update(checkpoint=str(ckpt), skipped=skipped, build_seconds=round(build, 2),
-                  evaluation_set={"data": data, "split": split, "acc_smoothing": acc_smoothing}
+                  evaluation_set={"data": data, "split": split, "acc_smoothing": acc_smoothing,
+                                  "corpus": corpus, "own_only": own_only}
                   if data else {"sources": [str(s) for s in sources], "seed": seed,
                                 "acc_smoothing": 4 if acc_smoothing is None else acc_smoothing,
                                 "performers": performers})
