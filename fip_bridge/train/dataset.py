@@ -27,18 +27,17 @@ from ..body import kinematics as K
 from ..body import rotations as R
 from ..body.frames import mirror_x_matrix, mirror_x_position
 from ..body.joints import MIRROR_JOINTS
-from ..body.shapes import BodyTable, measurements_from_joints, skeleton_h0
+from ..body.shapes import BodyTable, skeleton_h0
 from ..imu.corruption import CorruptionConfig, corrupt
 from ..imu.normalization import normalize
 from ..imu.synthesis import synthesize_imu
 from ..motion.files import load_motions
-from ..motion.resample import trim_glitches, resample
-from ..motion.retarget import JointMap, Retargeted, retarget
+from ..motion.clip import own_measurements, smpl_clip
+from ..motion.retarget import JointMap, Retargeted
 from ..motion.source import SourceMotion
 from .shards import SPLITS, ShardWriter
 
 SPLIT_FRACTIONS = {"test": 0.12, "val": 0.06}  # of each corpus family's frames
-MIN_FRAMES = 30  # clips shorter than half a second at 60 Hz teach nothing
 # Performers held out of training, by group key (family:subject). The headline test is made
 # of people the model never saw: whole CMU subjects (ASF/AMC and BVH together), CMU's salsa
 # couple, ReActIdle people. Bandai has no actor ids, so its held-out styles (by fraction)
@@ -107,14 +106,7 @@ class ClipProcessor:
     def __call__(self, src: SourceMotion | Retargeted) -> tuple[str, list[dict], dict]:
         """A source clip (retargeted here) or one already on SMPL-24 (AMASS), with its
         own skeleton and ``bodies`` table bodies."""
-        if isinstance(src, Retargeted):  # already SMPL: nothing to retarget, exact
-            clip, fid = src, {"pos_mean_m": 0.0, "pos_max_m": 0.0, "dir_mean_deg": 0.0,
-                              "dir_max_deg": 0.0}
-        else:
-            clip, fid = retarget(src, self.jmap)
-        clip = resample(trim_glitches(clip))
-        if clip.local_rot.shape[0] < MIN_FRAMES:
-            raise ValueError(f"{getattr(src, 'path', src.name)}: only {clip.local_rot.shape[0]} frames at 60 Hz")
+        clip, fid = smpl_clip(src, self.jmap)
         seqs = []
         for variant in ([clip, mirror_clip(clip)] if self.mirror else [clip]):
             seqs += self.variant(src, variant)
@@ -123,7 +115,7 @@ class ClipProcessor:
     def variant(self, src, clip) -> list[dict]:
         """The clip on its subject's own skeleton and on ``bodies`` table bodies."""
         own_rest = clip.rest_joints.double()
-        own_meas = self.own_measurements(own_rest)
+        own_meas = own_measurements(own_rest, self.table)
         if src.meta.get("sex") is not None:  # AMASS knows the subject's gender
             own_meas[0] = float(src.meta["sex"])
         g = torch.Generator().manual_seed(_seed(self.seed, src.meta.get("corpus"), clip.name))
@@ -134,13 +126,6 @@ class ClipProcessor:
             meas = torch.as_tensor(self.table.measurements[b], dtype=torch.float64)
             seqs.append(self.sequence(src, clip, b, rest, meas, own_rest))
         return seqs
-
-    def own_measurements(self, rest: torch.Tensor) -> torch.Tensor:
-        # mocap files carry no sex: take the nearest table body's by the three lengths
-        meas = measurements_from_joints(rest, torch.tensor(0.0, dtype=rest.dtype))
-        d = np.abs(np.asarray(self.table.measurements)[:, 1:] - meas[1:].numpy()).sum(-1)
-        meas[0] = float(self.table.measurements[int(d.argmin()), 0])
-        return meas
 
     def sequence(self, src, clip, body: int, rest, meas, own_rest) -> dict:
         leg = lambda r: (r[4] - r[1]).norm() + (r[7] - r[4]).norm()
