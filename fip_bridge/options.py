@@ -1,6 +1,6 @@
 """Config options, checked where they are read: each input and output type declares its keys
 as :class:`Option` (a checker, a default, a help line), so a mistake is one line naming the
-key and what it expects. No dependencies: the sensor and output registries both use it.
+key and what it expects; and the plugin loading both registries share. No dependencies.
 """
 
 from __future__ import annotations
@@ -82,3 +82,31 @@ def check_options(d: dict, options: dict[str, "Option"], what: str) -> dict:
         if o.default is not None:
             out.setdefault(k, o.default)
     return out
+
+
+def load_plugins(group: str, builtin: dict, spec_type: type, kind: str, log) -> dict:
+    """The built-in specs plus those registered under the entry-point ``group``: a plugin
+    whose name is taken or that fails to load is logged and skipped, never fatal."""
+    from importlib.metadata import entry_points
+    found = dict(builtin)
+    for ep in entry_points(group=group):
+        if ep.name in found:
+            log.warning("%s plugin %r (%s) ignored: the name is taken", kind, ep.name, ep.value)
+            continue
+        try:
+            spec = ep.load()
+            spec = spec if isinstance(spec, spec_type) else spec()
+            if not isinstance(spec, spec_type):
+                raise TypeError(f"{ep.value} is not an {spec_type.__name__}")
+        except Exception as e:  # a broken plugin must not stop the others
+            log.warning("%s plugin %r (%s) skipped: %s", kind, ep.name, ep.value, e)
+            continue
+        found[ep.name] = spec
+    return found
+
+
+def lookup(specs: dict, name: str, kind: str):
+    """``specs[name]``, or a ``KeyError`` naming the known ones."""
+    if name not in specs:
+        raise KeyError(f"unknown {kind} type {name!r}; known: {', '.join(sorted(specs))}")
+    return specs[name]

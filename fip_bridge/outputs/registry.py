@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 from typing import Awaitable, Callable
 
-from ..options import Option, boolean, check_options, host_address, number, port_number
+from ..options import (Option, boolean, check_options, host_address, load_plugins, lookup, number,
+                       port_number)
 
 GROUP = "fip_bridge.outputs"
 log = logging.getLogger(__name__)
@@ -87,21 +87,7 @@ _cache: dict[str, OutputSpec] | None = None
 def _load() -> dict[str, OutputSpec]:
     global _cache
     if _cache is None:
-        found = _builtin()
-        for ep in entry_points(group=GROUP):
-            if ep.name in found:
-                log.warning("output plugin %r (%s) ignored: the name is taken", ep.name, ep.value)
-                continue
-            try:
-                spec = ep.load()
-                spec = spec if isinstance(spec, OutputSpec) else spec()
-                if not isinstance(spec, OutputSpec):
-                    raise TypeError(f"{ep.value} is not an OutputSpec")
-            except Exception as e:  # a broken plugin must not stop the others
-                log.warning("output plugin %r (%s) skipped: %s", ep.name, ep.value, e)
-                continue
-            found[ep.name] = spec
-        _cache = found
+        _cache = load_plugins(GROUP, _builtin(), OutputSpec, "output", log)
     return _cache
 
 
@@ -110,10 +96,7 @@ def available_outputs() -> list[str]:
 
 
 def get_output(name: str) -> OutputSpec:
-    specs = _load()
-    if name not in specs:
-        raise KeyError(f"unknown output type {name!r}; known: {', '.join(sorted(specs))}")
-    return specs[name]
+    return lookup(_load(), name, "output")
 
 
 def check_output(d: dict) -> dict:

@@ -24,10 +24,10 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field, fields
-from importlib.metadata import entry_points
 from typing import Awaitable, Callable
 
-from ..options import Option, check_options, device_path, host_address, number, port_number, text
+from ..options import (Option, check_options, device_path, host_address, load_plugins, lookup,
+                       number, port_number, text)
 from . import transports
 from .wire.conventions import Conventions
 from .wire.fipudp import FipUdpParser
@@ -125,21 +125,7 @@ _cache: dict[str, InputSpec] | None = None
 def _load() -> dict[str, InputSpec]:
     global _cache
     if _cache is None:
-        found = _builtin()
-        for ep in entry_points(group=GROUP):
-            if ep.name in found:
-                log.warning("input plugin %r (%s) ignored: the name is taken", ep.name, ep.value)
-                continue
-            try:
-                spec = ep.load()
-                spec = spec if isinstance(spec, InputSpec) else spec()
-                if not isinstance(spec, InputSpec):
-                    raise TypeError(f"{ep.value} is not an InputSpec")
-            except Exception as e:  # a broken plugin must not stop the others
-                log.warning("input plugin %r (%s) skipped: %s", ep.name, ep.value, e)
-                continue
-            found[ep.name] = spec
-        _cache = found
+        _cache = load_plugins(GROUP, _builtin(), InputSpec, "input", log)
     return _cache
 
 
@@ -148,10 +134,7 @@ def available_inputs() -> list[str]:
 
 
 def get_input(name: str) -> InputSpec:
-    specs = _load()
-    if name not in specs:
-        raise KeyError(f"unknown input type {name!r}; known: {', '.join(sorted(specs))}")
-    return specs[name]
+    return lookup(_load(), name, "input")
 
 
 def reload() -> None:
