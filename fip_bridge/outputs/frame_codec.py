@@ -30,7 +30,9 @@ _ROOT = _KEYS["root_position"]
 _NIL, _ARRAY3 = b"\xc0", b"\x93"
 
 
-def _int(x, what: str) -> int:
+def checked_int(x, what: str) -> int:
+    """``x`` as an int, or ``ValueError`` (bools and non-integral numbers are refused); the
+    common case, an int already, is one isinstance check (the frame encoder's hot path)."""
     if isinstance(x, bool) or not isinstance(x, (int, np.integer)):
         try:
             if isinstance(x, bool) or int(x) != x:
@@ -96,12 +98,13 @@ class FrameEncoder:
         head_byte = b"\x89" if positions else b"\x88"   # a fixmap of 9 or 8 keys
         out = []
         for i, p in enumerate(poses):
-            flags = _int(p.flags, "flags")
+            flags = checked_int(p.flags, "flags")
             if flags < 0 or flags & ~ALL_FLAGS:
                 raise ValueError(f"unknown flag bits in {flags}")
             head = b"".join((
-                head_byte, _TYPE, _pack(_int(p.performer, "performer")),
-                _KEYS["seq"], _pack(_int(p.seq, "seq")), _KEYS["t_us"], _pack(_int(p.t_us, "t_us")),
+                head_byte, _TYPE, _pack(checked_int(p.performer, "performer")),
+                _KEYS["seq"], _pack(checked_int(p.seq, "seq")),
+                _KEYS["t_us"], _pack(checked_int(p.t_us, "t_us")),
                 _ROT, rot[i].tobytes(), _ROOT, roots.get(i, _NIL),
                 _KEYS["flags"], _pack(flags), _KEYS["latency_us"]))
             out.append((head, b"" if pos is None else _POS + pos[i].tobytes()))
@@ -117,4 +120,4 @@ _ENCODER = FrameEncoder()
 
 def encode_one(pose: PerformerPose, convention: str, positions: bool) -> bytes:
     head, tail = _ENCODER.encode([pose], convention, positions)[0]
-    return finish(head, _int(pose.latency_us, "latency_us"), tail)
+    return finish(head, checked_int(pose.latency_us, "latency_us"), tail)

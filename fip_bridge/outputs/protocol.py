@@ -128,13 +128,7 @@ def _f(x, what: str) -> float:
     return x
 
 
-def _i(x, what: str) -> int:
-    try:
-        if isinstance(x, bool) or int(x) != x:
-            raise ValueError
-    except (TypeError, ValueError, OverflowError):
-        raise ValueError(f"{what} must be an integer") from None
-    return int(x)
+_i = frame_codec.checked_int
 
 
 def _choice(x, options, what: str) -> str:
