@@ -256,6 +256,8 @@ def evaluate_checkpoint(path="default", sources=None, data: str | None = None,
     ckpt = resolve_checkpoint(path)
     model, _, _ = load_checkpoint(ckpt)
     skipped: list[dict] = []
+    if data is None and acc_smoothing is None:
+        acc_smoothing = 4   # motion files are synthesised as the dataset builder's default
     t0 = time.perf_counter()
     if data is not None:
         seqs = list(dataset_sequences(data, split, limit, acc_smoothing, seed, corpus, own_only))
@@ -263,8 +265,7 @@ def evaluate_checkpoint(path="default", sources=None, data: str | None = None,
         seqs = list(source_sequences(sources, seed, joint_map, limit, smpl_model,
                                      on_error=lambda p, e: skipped.append(
                                          {"file": str(p), "error": f"{type(e).__name__}: {e}"}),
-                                     acc_smoothing=4 if acc_smoothing is None else acc_smoothing,
-                                     performers=performers))
+                                     acc_smoothing=acc_smoothing, performers=performers))
     else:
         raise ValueError("give --source PATH... or --data DIR")
     build = time.perf_counter() - t0
@@ -274,7 +275,7 @@ def evaluate_checkpoint(path="default", sources=None, data: str | None = None,
                   evaluation_set={"data": data, "split": split, "acc_smoothing": acc_smoothing,
                                   "corpus": corpus, "own_only": own_only}
                   if data else {"sources": [str(s) for s in sources], "seed": seed,
-                                "acc_smoothing": 4 if acc_smoothing is None else acc_smoothing,
+                                "acc_smoothing": acc_smoothing,
                                 "performers": performers})
     accs = result.pop("_accumulators", None)
     if report is not None:
