@@ -271,26 +271,31 @@ namespace FipBridge
 
         MsgPackExt ReadExt()
         {
-            byte b = Byte();
-            int n;
-            switch (b)
-            {
-                case 0xd4: n = 1; break;
-                case 0xd5: n = 2; break;
-                case 0xd6: n = 4; break;
-                case 0xd7: n = 8; break;
-                case 0xd8: n = 16; break;
-                case 0xc7: n = (int)BigEndian(1); break;
-                case 0xc8: n = (int)BigEndian(2); break;
-                case 0xc9: n = Length(BigEndian(4)); break;
-                default: throw Unexpected("ext", b);
-            }
+            int n = ExtLength(Byte());
             var ext = new MsgPackExt { TypeCode = (sbyte)Byte() };
             Need(n);
             ext.Data = new byte[n];
             Buffer.BlockCopy(_buf, _pos, ext.Data, 0, n);
             _pos += n;
             return ext;
+        }
+
+        /// <summary>The data length of an ext whose lead byte <paramref name="b"/> was just
+        /// read (the length bytes of ext 8/16/32 follow it).</summary>
+        int ExtLength(byte b)
+        {
+            switch (b)
+            {
+                case 0xd4: return 1;
+                case 0xd5: return 2;
+                case 0xd6: return 4;
+                case 0xd7: return 8;
+                case 0xd8: return 16;
+                case 0xc7: return (int)BigEndian(1);
+                case 0xc8: return (int)BigEndian(2);
+                case 0xc9: return Length(BigEndian(4));
+                default: throw Unexpected("ext", b);
+            }
         }
 
         /// <summary>Skip one value of any type (unknown keys are ignored, per the protocol);
@@ -329,19 +334,7 @@ namespace FipBridge
                 case MsgPackType.Ext:
                 {
                     _pos++;
-                    int n;
-                    switch (b)
-                    {
-                        case 0xd4: n = 1; break;
-                        case 0xd5: n = 2; break;
-                        case 0xd6: n = 4; break;
-                        case 0xd7: n = 8; break;
-                        case 0xd8: n = 16; break;
-                        case 0xc7: n = (int)BigEndian(1); break;
-                        case 0xc8: n = (int)BigEndian(2); break;
-                        default: n = Length(BigEndian(4)); break;
-                    }
-                    SkipBytes(n + 1);   // the type byte, then the data
+                    SkipBytes(ExtLength(b) + 1);   // the type byte, then the data
                     return;
                 }
                 case MsgPackType.Array:
