@@ -143,7 +143,7 @@ def test_windows_balance_families_and_use_short_clips(built):
             parse_weights(bad)
 
 
-def test_family_weights_set_the_draw_shares(built, monkeypatch):
+def test_family_weights_set_the_draw_shares(built):
     data = WindowData(built, "train", family_weights={})
     data.families = ["a" if i % 3 == 0 else "b" for i in range(len(data.families))]
     data.weights = data._sequence_weights({"a": 0.8})
