@@ -17,20 +17,25 @@ from motion_fixtures import MOCAP
 def test_default_model_is_shipped_small_and_plain():
     assert DEFAULT_CHECKPOINT.stat().st_size < 15e6
     blob = torch.load(DEFAULT_CHECKPOINT, weights_only=True)  # no pickled code inside
-    assert blob["extra"]["training"]["epochs_done"] == 2.5
+    assert blob["extra"]["training"]["epochs_done"] == 1.0   # the last of three stages
+    assert [s["steps"] for s in blob["extra"]["lineage"]] == [1160, 464, 412]
     assert blob["model_config"]["shape_fusion"] == "concat"
     model, config, _ = load_default()
     assert isinstance(model, FIP) and not model.training and config["ablation"] == "none"
 
 
 @pytest.mark.skipif(not (MOCAP / "cmu-asfamc.tar.xz").is_file(), reason="open corpus missing")
-def test_default_model_matches_the_model_cards_quick_check():
+@pytest.mark.parametrize("runner, tol", [("eager", 0.05), ("onnx-int8", 0.1)])
+def test_default_model_matches_the_model_cards_quick_check(runner, tol):
+    """The reference, and the int8 runner the server uses by default: within 0.1 of it."""
+    if runner != "eager":
+        pytest.importorskip("onnxruntime")
     r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", "evaluate", "--checkpoint",
                         "default", "--source", str(MOCAP / "cmu-asfamc.tar.xz"), "--json",
-                        "--quiet"], capture_output=True, text=True, timeout=900)
+                        "--quiet", "--runner", runner], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
     got = json.loads(r.stdout)
-    assert got["frames"] == 11330 and got["sequences"] == 14
-    card = {"SIP": 18.89, "Ang": 11.84, "Aang": 8.85, "Pos": 6.62, "Jitter": 1.85}
+    assert got["frames"] == 11330 and got["sequences"] == 14 and got["runner"] == runner
+    card = {"SIP": 17.67, "Ang": 11.24, "Aang": 8.43, "Pos": 6.23, "Jitter": 1.78}
     for k, v in card.items():
-        assert abs(got[k] - v) < 0.05, (k, got[k], v)
+        assert abs(got[k] - v) < tol, (k, got[k], v)

@@ -94,3 +94,29 @@ def test_bench_server_reports_a_missing_module(monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "fip_bridge.server.bench", None)   # import now fails
     assert main(["bench", "server", "--seconds", "1"]) == 2
     assert "server benchmark is not installed" in capsys.readouterr().err
+
+
+def test_int8_runner_is_quantized_and_close_to_float(exported):
+    """``onnx-int8`` (the server's default) runs int8 matrix products: not bit-equal to the
+    float graph, but close; its accuracy on real motion is checked in test_default_model."""
+    from fip_bridge.model.bench import random_inputs
+    from fip_bridge.model.runners import make_runner, resolve_runner
+    model, _ = exported
+    assert resolve_runner("auto") == "onnx-int8"
+    with pytest.raises(ValueError, match="runner must be one of"):
+        resolve_runner("int4")
+    flt, q8 = make_runner(model, "onnx"), make_runner(model, "onnx-int8")
+    assert q8.backend == "onnxruntime-int8" and flt.backend == "onnxruntime"
+    x, meas, pose = random_inputs(2, 60, 0)
+    flt.reset(meas, pose)
+    q8.reset(meas, pose)
+    worst = 0.0
+    for t in range(60):
+        a, b = flt.step(x[t]), q8.step(x[t])
+        worst = max(worst, float((a["joint_positions"] - b["joint_positions"]).abs().max()))
+        r = b["global_rotations"]
+        assert torch.isfinite(r).all()
+        assert torch.allclose(r @ r.transpose(-1, -2), torch.eye(3).expand_as(r), atol=1e-4)
+    assert 0.0 < worst < 0.05, worst   # quantized (not the float graph), yet centimetre-close
+    q8.reset_rows([1], meas[1:], pose[1:])   # restarts work on the quantized runner too
+    assert torch.isfinite(q8.step(x[0])["joint_positions"]).all()

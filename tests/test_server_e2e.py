@@ -39,6 +39,7 @@ async def session(tmp_path, ckpt, inp: dict, send, expect_samples: int, **cfg_kw
             await send(server)
             await until(lambda: server.engine.stats["samples"] >= expect_samples, 30)
             await asyncio.sleep(0.15)  # the last frames reach the client
+            server.sent = [(c.sent, c.sent_direct) for c in server.clients]
     finally:
         await server.stop()
     return client, rec, cfg, server
@@ -76,6 +77,9 @@ def test_udp_input_to_websocket_and_vmc(tmp_path, ckpt):
     client, rec, cfg, server = asyncio.run(session(
         tmp_path, ckpt, {"type": "udp", "name": "udp", "port": 0}, send, N * 6, outputs=[vmc]))
     check(client, rec, cfg, ckpt, N // 4)
+    # a reading client's frames go straight to its socket, not through its send task
+    (sent, direct), = server.sent
+    assert direct >= len(client.frames(0)) // 2 and direct <= sent
     # the VMC datagrams parse with python-osc, an independent decoder
     addresses = set()
     for _ in range(5):

@@ -41,6 +41,47 @@ def test_targets_are_in_the_root_frame(dataset):
     assert torch.equal(w["initial_pose"].flatten(-2), w["rot"][:, 0])
 
 
+def test_speed_augmentation_resamples_the_clip(dataset):
+    """A window at speed s reads the clip at frames off + s k: at s = 1 it is the plain
+    window, at s = 2 every other stored frame with root-relative accelerations x 4."""
+    data = WindowData(dataset, "train")
+    seq, off = torch.tensor([0, 1]), torch.tensor([3, 5])
+    plain = data.windows(seq, off, 40)
+    one = data.windows(seq, off, 40, torch.ones(2, dtype=torch.float64))
+    for k in plain:
+        assert torch.equal(plain[k], one[k]), k
+    two = data.windows(seq, off, 20, torch.full((2,), 2.0, dtype=torch.float64))
+    every_other = data.windows(seq, off, 40)
+    assert torch.allclose(two["pos"], every_other["pos"][:, ::2])
+    assert torch.allclose(two["x"][..., :3], 4 * every_other["x"][:, ::2, ..., :3])
+    assert torch.allclose(two["x"][..., 3:], every_other["x"][:, ::2, ..., 3:])
+    half = data.windows(seq, off, 3, torch.full((2,), 0.5, dtype=torch.float64))
+    mid = (every_other["pos"][:, 0] + every_other["pos"][:, 1]) / 2   # frame 0.5: the midpoint
+    assert torch.allclose(half["pos"][:, 1], mid, atol=1e-6)
+    drawn = data.sample(8, 30, torch.Generator().manual_seed(0), (0.8, 1.25))
+    assert drawn["x"].shape == (8, 30, 5, 12) and drawn["mask"].any(1).all()
+    with pytest.raises(ValueError, match="speed range"):
+        train(dataset, "unused.pt", TrainConfig(epochs=1, speed_range=(1.25, 0.8), **TINY),
+              progress=False)
+
+
+def test_init_starts_from_a_checkpoint(dataset, tmp_path):
+    """``--init``: the weights of a checkpoint, a fresh optimiser; another architecture is
+    refused by name."""
+    cfg = TrainConfig(epochs=1, **TINY)
+    first = train(dataset, tmp_path / "a.pt", cfg, progress=False, stop_after=1)
+    assert first["step"] == 1
+    zero = TrainConfig(epochs=1, lr=0.0, init=str(tmp_path / "a.pt"), **{**TINY, "threads": 1})
+    train(dataset, tmp_path / "b.pt", zero, progress=False, stop_after=1)
+    a, _, _ = load_checkpoint(tmp_path / "a.pt")
+    b, _, _ = load_checkpoint(tmp_path / "b.pt")   # lr 0: the step changed nothing
+    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(va, vb), k
+    with pytest.raises(ValueError, match="different architecture"):
+        train(dataset, tmp_path / "c.pt", TrainConfig(epochs=1, ablation="mlp-ik",
+              init=str(tmp_path / "a.pt"), **TINY), progress=False, stop_after=1)
+
+
 def test_a_model_overfits_a_short_clip(dataset):
     torch.manual_seed(0)
     torch.set_num_threads(1)

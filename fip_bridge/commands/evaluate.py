@@ -20,13 +20,15 @@ def _run(args) -> int:
                                  smpl_model=args.smpl_model, joint_map=args.joint_map,
                                  progress=not (args.quiet or args.json),
                                  acc_smoothing=args.acc_smoothing, performers=args.performers,
-                                 corpus=args.corpus, own_only=args.own_only)
+                                 corpus=args.corpus, own_only=args.own_only,
+                                 runner=args.runner, threads=args.threads or 1)
     text = result.pop("text")
     print(json.dumps(result) if args.json else text)
     return 0
 
 
 def register(sub) -> None:
+    from ..model.runners import RUNNERS
     p = sub.add_parser("evaluate", help="score a checkpoint with the paper's metrics "
                        "(SIP, Ang, Aang, Pos, Mesh, Jitter) per corpus and overall")
     p.add_argument("--checkpoint", default="default", help="a checkpoint file, or 'default' "
@@ -55,6 +57,9 @@ def register(sub) -> None:
     p.add_argument("--joint-map", help="a joint-map JSON for a rig the built-in maps don't know")
     p.add_argument("--report", metavar="DIR", help="write per_joint.csv and violin plots here")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
+    p.add_argument("--runner", choices=RUNNERS, default="eager",
+                   help="the streaming runner to score: eager (the reference, default) or one "
+                   "the server runs (auto, onnx-int8, onnx, fast: see serve --runner)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)

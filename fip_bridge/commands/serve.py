@@ -5,6 +5,7 @@ from __future__ import annotations
 
 def add_serve_arguments(p) -> None:
     """The flags ``serve`` and ``record run`` share; each overrides the config file."""
+    from ..model.runners import RUNNERS
     p.add_argument("--config", help="a TOML file: performers, inputs, outputs (see "
                    "fip_bridge/server/config.py)")
     p.add_argument("--checkpoint", default="default", help="PATH or 'default' (the shipped model)")
@@ -34,10 +35,12 @@ def add_serve_arguments(p) -> None:
                    help="place sensors interactively: for each site of the performer (default "
                    "0) no sensor streams to, 'move the sensor on your left forearm now'; the "
                    "result is written to --config (or a new performers.toml)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads for inference")
-    p.add_argument("--runner", choices=["auto", "onnx", "fast", "eager"], default="auto",
-                   help="the model's step: onnx (ONNX Runtime), fast (refactored torch, same "
-                   "maths), eager (the reference); auto: onnx when installed, else fast")
+    p.add_argument("--threads", type=int, default=1, help="threads for the model step "
+                   "(torch and ONNX Runtime)")
+    p.add_argument("--runner", choices=RUNNERS, default="auto",
+                   help="the model's step: onnx-int8 (ONNX Runtime, int8 matrix products), onnx "
+                   "(ONNX Runtime, float), fast (refactored torch, same maths), eager (the "
+                   "reference); auto: onnx-int8 when ONNX Runtime is installed, else fast")
     p.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
 
 
@@ -48,7 +51,7 @@ def server_setup(args):
     from ..server.config import apply_overrides, load_config
     torch.set_num_threads(max(1, args.threads))
     cfg = apply_overrides(load_config(args.config), args)
-    return cfg, load_stream(args.checkpoint, args.runner)
+    return cfg, load_stream(args.checkpoint, args.runner, max(1, args.threads))
 
 
 def _scope(host: str) -> str:

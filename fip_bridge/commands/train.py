@@ -28,6 +28,12 @@ def register(sub) -> None:
                    "rest by frames; '' draws by frames only; default %(default)s)")
     p.add_argument("--device", default=d.device, help="cpu or cuda (default %(default)s)")
     p.add_argument("--amp", action="store_true", help="bfloat16 autocast (for CUDA)")
+    p.add_argument("--speed-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   default=d.speed_range, help="playback-speed augmentation: each window at a "
+                   "log-uniform speed in [LO, HI], e.g. 0.8 1.25 (default off)")
+    p.add_argument("--init", default=d.init, metavar="CHECKPOINT",
+                   help="start from these weights (a fine-tune; 'default' = the shipped model) "
+                   "with a fresh optimiser and learning-rate schedule")
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     p.add_argument("--max-sequences", type=int, help="use only the first N sequences (quick tries)")
     p.add_argument("--resume", action="store_true", help="continue from OUT.train.pt")
@@ -41,7 +47,8 @@ def _run(args) -> int:
                       batch=args.batch, window=args.window, lr=args.lr, seed=args.seed,
                       max_minutes=args.max_minutes, threads=args.threads,
                       checkpoint_every=args.checkpoint_every,
-                      family_weights=args.family_weights, device=args.device, amp=args.amp)
+                      family_weights=args.family_weights, device=args.device, amp=args.amp,
+                      speed_range=tuple(args.speed_range), init=args.init)
     res = train(args.data, args.out, cfg, resume=args.resume, progress=not args.quiet,
                 max_sequences=args.max_sequences)
     print(json.dumps(res))

@@ -107,7 +107,10 @@ def run_bench(checkpoint: str | None = None, frames: int = 300, performers=PERFO
     runners = [("FIPStream (eager)", FIPStream(model)),
                ("FastFIPStream (torch)", FastFIPStream(model, backend="torch"))]
     if onnxruntime_available():
-        runners.append(("ONNX Runtime (FastFIPStream auto)", FastFIPStream(model, backend="onnxruntime")))
+        runners.append(("ONNX Runtime (float; serve --runner onnx)",
+                        FastFIPStream(model, backend="onnxruntime")))
+        runners.append(("ONNX Runtime int8 (the server's default)",
+                        FastFIPStream(model, backend="onnxruntime-int8")))
     runners.append(("TransPose-style online (26-frame window)", peer.make_stream()))
     rounds = max(1, min(rounds, frames))
     times = {(name, b): ([], []) for name, _ in runners for b in performers}

@@ -295,8 +295,10 @@ class FastFIPStream:
     """Drop-in for ``FIPStream`` (same ``reset``/``step``/``delay``, same outputs to float
     rounding). ``backend``: ``"torch"`` runs ``step_core`` eagerly; ``"onnxruntime"`` exports
     it in memory at construction (~2 s) and runs one ONNX Runtime call per frame, about
-    twice as fast for one performer; ``"auto"`` picks ONNX Runtime when it is installed.
-    ``local_rotations=False`` (torch backend) skips the 24 local rotations."""
+    twice as fast for one performer; ``"onnxruntime-int8"`` the same graph with int8 matrix
+    products (``onnx_export.quantize_int8``: not bit-equal, about 0.01 deg SIP apart on
+    unseen people, a third faster again); ``"auto"`` picks ONNX Runtime (float) when it is
+    installed. ``local_rotations=False`` (torch backend) skips the 24 local rotations."""
 
     delay = 0
 
@@ -306,8 +308,9 @@ class FastFIPStream:
             raise TypeError(f"FastFIPStream runs FIP models, not {type(model).__name__}")
         if model.training:
             raise ValueError("put the model in eval() first (dropout)")
-        if backend not in ("auto", "torch", "onnxruntime"):
-            raise ValueError(f"backend must be auto, torch or onnxruntime, not {backend!r}")
+        if backend not in ("auto", "torch", "onnxruntime", "onnxruntime-int8"):
+            raise ValueError(f"backend must be auto, torch, onnxruntime or onnxruntime-int8, "
+                             f"not {backend!r}")
         auto = backend == "auto"
         if auto:
             backend = "onnxruntime" if onnxruntime_available() else "torch"
@@ -316,11 +319,11 @@ class FastFIPStream:
         self.ctx: list[Tensor] | None = None
         self.state: list[Tensor] | None = None
         self._ort = None
-        if backend == "onnxruntime":
+        if backend.startswith("onnxruntime"):
             if not onnxruntime_available():
-                raise ImportError("backend 'onnxruntime' needs: pip install onnx onnxruntime")
+                raise ImportError(f"backend {backend!r} needs: pip install onnx onnxruntime")
             try:
-                self._ort = _ort_stream(model, self.w, threads)
+                self._ort = _ort_stream(model, self.w, threads, backend)
             except Exception as e:  # noqa: BLE001  (auto: any exporter failure -> torch)
                 if not auto:
                     raise
@@ -374,10 +377,10 @@ class FastFIPStream:
 BACKENDS: dict = {}
 
 
-def _ort_stream(model: FIP, w: SimpleNamespace, threads: int):
-    if "onnxruntime" not in BACKENDS:  # fip_bridge.model's __init__ imports onnx_export
-        raise ImportError("the ONNX Runtime backend is not registered (import fip_bridge.model)")
-    return BACKENDS["onnxruntime"](model, w, threads)
+def _ort_stream(model: FIP, w: SimpleNamespace, threads: int, backend: str = "onnxruntime"):
+    if backend not in BACKENDS:  # fip_bridge.model's __init__ imports onnx_export
+        raise ImportError(f"the {backend} backend is not registered (import fip_bridge.model)")
+    return BACKENDS[backend](model, w, threads)
 
 
 def onnxruntime_available() -> bool:

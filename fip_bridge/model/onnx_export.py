@@ -155,15 +155,71 @@ class OnnxFIPStream:
         return {k: torch.from_numpy(v) for k, v in zip(OUTPUTS[:4], out[:4])}
 
 
-def _ort_stream(model: FIP, w, threads: int) -> OnnxFIPStream:
-    """``FastFIPStream``'s "onnxruntime" backend: export the step in memory, open it."""
+def quantize_int8(graph: bytes, shapes: set[tuple[int, ...]]) -> bytes:
+    """The step graph with the matrix products whose weights have one of ``shapes`` in
+    int8 (ONNX Runtime's dynamic quantization: per-output-channel weight scales,
+    activations quantized per call). ``_ort_stream`` passes the shared integral regressor's
+    LSTM layers: 0.86 M of the 1.5 M weights of a step, the two largest products. Quantizing
+    the half-body LSTMs and the IK too is another 0.07 ms faster but adds 15-20% output
+    jitter (the per-call activation scales change every frame); these two add none
+    (model card). Without VNNI, x86 int8 kernels can saturate, so the weights then keep 7
+    bits (``reduce_range``), as ONNX Runtime's documentation advises."""
+    import logging
+    import tempfile
+
+    import onnx
+    from onnx import numpy_helper
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+    model = onnx.load_from_string(graph)
+    nodes = []
+    for n in model.graph.node:   # the tracer bakes weights in as Constant nodes, and the
+        t = n.attribute[0].t if n.op_type == "Constant" and n.attribute else None
+        if t is not None and tuple(numpy_helper.to_array(t).shape) in shapes:
+            t.name = n.output[0]  # quantizer rewrites only products of initializers
+            model.graph.initializer.append(t)
+        else:
+            nodes.append(n)
+    del model.graph.node[:]
+    model.graph.node.extend(nodes)
+    root = logging.getLogger()
+    hush = lambda rec: "pre-processing before quantization" not in rec.getMessage()
+    root.addFilter(hush)   # its advice is for image models; every server start would print it
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "int8.onnx"
+            quantize_dynamic(model, out, weight_type=QuantType.QInt8, per_channel=True,
+                             reduce_range=not _int8_dot_product(),
+                             op_types_to_quantize=["Gemm", "MatMul"])
+            return out.read_bytes()
+    finally:
+        root.removeFilter(hush)
+
+
+def _int8_dot_product() -> bool:
+    """Whether this CPU has int8 dot-product instructions (x86 VNNI; any ARM64)."""
+    import platform
+    if platform.machine().lower() in ("arm64", "aarch64"):
+        return True
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "avx512_vnni" in flags or "avx_vnni" in flags
+
+
+def _ort_stream(model: FIP, w, threads: int, int8: bool = False) -> OnnxFIPStream:
+    """``FastFIPStream``'s "onnxruntime" backends: export the step in memory (``int8``:
+    quantized), open it."""
     import io
     buf = io.BytesIO()
     export(model, buf)
-    return OnnxFIPStream(model, buf.getvalue(), threads=threads, weights=w)
+    shapes = {tuple(wt.shape) for wt, _ in w.int_lstm}   # (in + H, 4H) per layer
+    graph = quantize_int8(buf.getvalue(), shapes) if int8 else buf.getvalue()
+    return OnnxFIPStream(model, graph, threads=threads, weights=w)
 
 
 BACKENDS["onnxruntime"] = _ort_stream
+BACKENDS["onnxruntime-int8"] = lambda model, w, threads: _ort_stream(model, w, threads, int8=True)
 
 
 def parity(model: FIP, path: str | Path, frames: int = 100, batch: int = 4, seed: int = 0) -> dict:

@@ -198,8 +198,6 @@ class Server(InputsOutputs):
         poses = self.engine.step(now, 0.0 if arrived is None else now - arrived)
         self._events()
         sent = self._send_frames(poses, now)
-        self.engine.profile.mark("encode")
-        self._send_open = bool(poses)
         done = self.clock()
         self.stats["steps"] += 1
         self.step_times.append(done - now)
@@ -229,14 +227,18 @@ class Server(InputsOutputs):
         groups: dict[tuple[str, bool], list[Client]] = {}
         for c in self.clients:
             groups.setdefault((c.convention, c.positions), []).append(c)
-        first = None
+        first, batches = None, []
         for (convention, positions), clients in groups.items():
             parts = self._encoder.encode(poses, convention, positions)
             t = self.clock()
             first = t if first is None else first
             lat = int((t - now) * 1e6)
-            for pose, (head, tail) in zip(poses, parts):
-                msg = finish(head, pose.latency_us + lat, tail)
+            batches.append(([finish(head, p.latency_us + lat, tail) for p, (head, tail)
+                             in zip(poses, parts)], clients))
+        self.engine.profile.mark("encode")
+        self._send_open = bool(poses)   # the first socket write marks "send"
+        for msgs, clients in batches:  # an idle client's frame is written here (write-through)
+            for pose, msg in zip(poses, msgs):
                 for c in clients:
                     if c.wants(pose.performer):
                         c.put(msg, frame=True)
@@ -419,22 +421,11 @@ async def run_server(cfg: ServerConfig, stream, seconds: float | None = None,
     return server
 
 
-RUNNERS = ("auto", "onnx", "fast", "eager")
-
-
-def load_stream(checkpoint: str = "default", runner: str = "auto"):
-    """A checkpoint path, or ``"default"`` (the shipped model) -> its streaming runner.
-    FIP models: ``"fast"`` (``FastFIPStream``: the same maths refactored, a few times fewer
-    ops per frame), ``"onnx"`` (that on ONNX Runtime), ``"auto"`` (ONNX Runtime when it is
-    installed, else fast), ``"eager"`` (``FIPStream``, the reference). Other architectures
-    always use their own stream."""
-    from ..model import FIP, load_checkpoint, make_stream, resolve_checkpoint
-    if runner not in RUNNERS:
-        raise ValueError(f"runner must be one of {', '.join(RUNNERS)}, not {runner!r}")
+def load_stream(checkpoint: str = "default", runner: str = "auto", threads: int = 1):
+    """A checkpoint path, or ``"default"`` (the shipped model) -> its streaming runner
+    (``model.runners``: auto, onnx-int8, onnx, fast, eager)."""
+    from ..model import load_checkpoint, resolve_checkpoint
+    from ..model.runners import make_runner, resolve_runner
+    resolve_runner(runner)   # a bad name fails before the checkpoint loads
     model, _, _ = load_checkpoint(resolve_checkpoint(checkpoint))
-    model.eval()
-    if runner != "eager" and isinstance(model, FIP):
-        from ..model.fast import FastFIPStream
-        backend = {"auto": "auto", "onnx": "onnxruntime", "fast": "torch"}[runner]
-        return FastFIPStream(model, backend=backend)
-    return make_stream(model)
+    return make_runner(model.eval(), runner, threads)

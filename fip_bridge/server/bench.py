@@ -35,6 +35,7 @@ FPS = 60.0
 
 
 def add_arguments(p) -> None:
+    from ..model.runners import RUNNERS
     p.add_argument("--checkpoint", default="default",
                    help="PATH or 'default' (random weights of the same architecture if the "
                    "default model is not installed: the speed is the same)")
@@ -43,7 +44,7 @@ def add_arguments(p) -> None:
                    help="performer counts for the latency table")
     p.add_argument("--max-performers", type=int, default=128, help="capacity search limit")
     p.add_argument("--threads", type=int, default=1, help="the server's torch threads")
-    p.add_argument("--runner", choices=["auto", "onnx", "fast", "eager"], default="auto",
+    p.add_argument("--runner", choices=RUNNERS, default="auto",
                    help="the server's model step (see fip-bridge serve --help)")
     p.add_argument("--stalled-client", action="store_true",
                    help="also measure each row with a second client that never reads (tiny "

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
+from websockets.protocol import State
 from websockets.http11 import Response
 
 from ..outputs import protocol as proto
@@ -67,6 +68,7 @@ class Client:
         self.dropped = 0          # frames
         self.dropped_control = 0  # replies beyond the cap and replaced keyed messages
         self.sent = 0
+        self.sent_direct = 0      # of them written straight through (no pump hop)
         self.last_sent = clock()
         self.aborted = False      # disconnected as stalled; the handler is finishing
         self.msgs = Budget(MSG_RATE, MSG_BURST)
@@ -74,6 +76,10 @@ class Client:
         self.commands = Budget(COMMAND_RATE, COMMAND_BURST)
         self.performers: tuple[int, ...] | None = None
         self.convention, self.status, self.positions = "unity", False, False
+        self.on_sent = None       # called after a frame is written (the app's profile mark)
+        self._idle = False        # the pump waits for work: nothing of ours is mid-send
+        # the write-through needs the sans-I/O connection of websockets' asyncio API
+        self._direct = all(hasattr(ws, a) for a in ("protocol", "send_data", "transport"))
 
     def wants(self, pid: int) -> bool:
         return self.performers is None or pid in self.performers
@@ -118,6 +124,8 @@ class Client:
             entry = ["k", key, msg]
             self._keyed[key] = entry
         elif frame:
+            if self._write_through(msg):
+                return
             if self._frames >= self.maxlen:
                 self._remove("f")
                 self.dropped += 1
@@ -131,6 +139,25 @@ class Client:
             entry = ["r", None, msg]
         self.queue.append(entry)
         self.wake.set()
+
+    def _write_through(self, msg: bytes) -> bool:
+        """A frame for an idle client with an empty kernel-side backlog goes straight to its
+        socket, saving the hop to the pump task (a quarter of a millisecond here). Anything
+        else waits in the queue, so the order of messages and the back-pressure (drops,
+        the stall clock) stay the pump's."""
+        ws = self.ws
+        if self.queue or not self._idle or not self._direct or ws.send_in_progress is not None:
+            return False
+        if ws.protocol.state is not State.OPEN or ws.transport.get_write_buffer_size():
+            return False
+        ws.protocol.send_binary(msg)
+        ws.send_data()
+        self.sent += 1
+        self.sent_direct += 1
+        self.last_sent = self.clock()
+        if self.on_sent is not None:
+            self.on_sent()
+        return True
 
     def _remove(self, kind: str) -> None:
         for i, e in enumerate(self.queue):
@@ -148,10 +175,15 @@ class Client:
             del self._keyed[e[1]]
 
     async def pump(self, on_sent=None) -> None:
+        self.on_sent = on_sent
         while True:
             while not self.queue:
                 self.wake.clear()
-                await self.wake.wait()
+                self._idle = True
+                try:
+                    await self.wake.wait()
+                finally:
+                    self._idle = False
             e = self.queue.popleft()
             self._count(e, -1)
             await self.ws.send(e[2])

@@ -25,7 +25,8 @@ import torch
 
 from ..body import rotations as R
 from ..body.shapes import BodyTable
-from ..model.stream import load_checkpoint, make_stream, resolve_checkpoint
+from ..model.runners import make_runner
+from ..model.stream import load_checkpoint, resolve_checkpoint
 from .metrics import METRICS, UNITS, Accumulator, frame_errors
 from .sequence import EvalSequence
 
@@ -163,12 +164,14 @@ def _batches(seqs: list[EvalSequence], batch_frames: int, max_batch: int):
 @torch.no_grad()
 def run_model(model, seqs: list[EvalSequence], average_shape: bool = False,
               batch_frames: int = 32768, max_batch: int = 256, table: BodyTable | None = None,
-              progress=None):
+              progress=None, runner: str = "eager", threads: int = 1):
     """Yield ``(sequence, local (T, 24, 3, 3), global15 (T, 15, 3, 3))`` predictions, running
     the streaming runner one frame per step over batches of performers. A runner with
     ``delay`` d outputs input frame ``k - d`` at step ``k``; it is flushed by feeding the
-    last frame d more times."""
+    last frame d more times. ``runner`` (``model.runners``): ``eager`` is the reference;
+    the server's runners score exactly the maths the server runs."""
     avg = average_measurements(table or BodyTable.load()) if average_shape else None
+    stream = make_runner(model, runner, threads)   # reset per batch: any number of rows
     for batch in _batches(seqs, batch_frames, max_batch):
         group = [seqs[i] for i in batch]
         steps, n = len(group[0]), len(group)
@@ -180,7 +183,6 @@ def run_model(model, seqs: list[EvalSequence], average_shape: bool = False,
         if avg is not None:
             meas = torch.stack([avg[int(m[0].round())] for m in meas])
         lens = torch.tensor([len(s) for s in group])
-        stream = make_stream(model)
         delay = int(getattr(stream, "delay", 0))
         stream.reset(meas, torch.stack([s.initial_pose() for s in group]))
         local = torch.empty(n, steps, 24, 3, 3)
@@ -271,7 +273,8 @@ def evaluate_checkpoint(path="default", sources=None, data: str | None = None,
     build = time.perf_counter() - t0
     result = evaluate_model(model, seqs, average_shape, keep=report is not None,
                             progress=progress, **run_kw)
-    result.update(checkpoint=str(ckpt), skipped=skipped, build_seconds=round(build, 2),
+    result.update(checkpoint=str(ckpt), runner=run_kw.get("runner", "eager"), skipped=skipped,
+                  build_seconds=round(build, 2),
                   evaluation_set={"data": data, "split": split, "acc_smoothing": acc_smoothing,
                                   "corpus": corpus, "own_only": own_only}
                   if data else {"sources": [str(s) for s in sources], "seed": seed,

@@ -63,6 +63,9 @@ class TrainConfig:
     family_weights: str = "cmu=0.4,bandai=0.5,reactidle=0.1"
     device: str = "cpu"          # "cuda" on a GPU machine (under torchrun: one GPU per rank)
     amp: bool = False            # bfloat16 autocast (CUDA; on this CPU it is slower)
+    # playback-speed augmentation: each window at a log-uniform speed in [lo, hi] (0 0: off)
+    speed_range: tuple[float, float] = (0.0, 0.0)
+    init: str = ""               # start from this checkpoint's weights (a fine-tune), not random
 
 
 # --- losses -----------------------------------------------------------------------------
@@ -120,6 +123,19 @@ def build_model(cfg: TrainConfig):
     return architecture(cfg.arch)()
 
 
+def _init_weights(path: str, model) -> dict:
+    """A checkpoint's state dict for ``model``, refused with a clear error when the
+    architecture differs (loaded with ``weights_only``, like every checkpoint)."""
+    from ..model.stream import load_checkpoint, resolve_checkpoint
+    src, _, _ = load_checkpoint(resolve_checkpoint(path))
+    want, have = model.state_dict(), src.state_dict()
+    bad = sorted(k for k in want if k not in have or have[k].shape != want[k].shape)
+    if bad or set(have) - set(want):
+        raise ValueError(f"--init {path}: a different architecture ({len(bad)} tensors differ, "
+                         f"e.g. {(bad or sorted(set(have) - set(want)))[0]})")
+    return have
+
+
 def _lr(cfg: TrainConfig, step: int, total: int) -> float:
     warm = min(200, total // 20 + 1)
     if step < warm:
@@ -160,7 +176,15 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     if rank == 0 and progress:
         print(f"train: {train_set.frames:,} frames, window draws by family {train_set.family_shares()}")
 
-    model = build_model(cfg).to(device)
+    model = build_model(cfg)
+    if cfg.init and not (resume and state_path.is_file()):
+        model.load_state_dict(_init_weights(cfg.init, model))
+        if rank == 0 and progress:
+            print(f"train: starting from the weights of {cfg.init}")
+    model = model.to(device)
+    speeds = tuple(cfg.speed_range) if cfg.speed_range[0] > 0 else None
+    if speeds is not None and not 0 < speeds[0] <= speeds[1]:
+        raise ValueError(f"speed range {speeds}: write LO HI with 0 < LO <= HI, e.g. 0.8 1.25")
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     steps_per_epoch = max(1, train_set.frames // (cfg.batch * cfg.window * world))
@@ -177,7 +201,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
             gen.set_state(st["generator"])
         else:  # only rank 0's generator is saved; the others restart from (seed, rank, step)
             gen.manual_seed(cfg.seed * 1000 + rank + 7919 * step)
-        if json.loads(st["config"]) != asdict(cfg):
+        if json.loads(st["config"]) != json.loads(json.dumps(asdict(cfg))):
             print(f"note: resuming {state_path} with a changed configuration")
     ddp = (torch.nn.parallel.DistributedDataParallel(
         model, device_ids=[device.index] if device.type == "cuda" else None)
@@ -209,7 +233,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         for g in opt.param_groups:
             g["lr"] = _lr(cfg, step, total)
         batch = {k: v.to(device, non_blocking=True)
-                 for k, v in train_set.sample(cfg.batch, cfg.window, gen).items()}
+                 for k, v in train_set.sample(cfg.batch, cfg.window, gen, speeds).items()}
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp):
             out_b = ddp(batch["x"], batch["measurements"], batch["initial_pose"])
         terms = losses({k: v.float() for k, v in out_b.items()}, batch, cfg.position_weight)

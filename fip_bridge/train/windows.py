@@ -12,6 +12,7 @@ are causal, so padding after the clip never changes what came before it.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import torch
@@ -100,22 +101,51 @@ class WindowData:
             out[f] = out.get(f, 0.0) + w
         return {f: round(v, 4) for f, v in sorted(out.items())}
 
-    def sample(self, n: int, window: int, gen: torch.Generator) -> dict[str, Tensor]:
-        """``n`` windows of ``window`` frames, sequences drawn by ``weights``."""
+    def sample(self, n: int, window: int, gen: torch.Generator,
+               speed_range: tuple[float, float] | None = None) -> dict[str, Tensor]:
+        """``n`` windows of ``window`` frames, sequences drawn by ``weights``; with
+        ``speed_range`` each window plays its clip at a log-uniform speed in that range."""
         seq = torch.multinomial(self.weights, n, replacement=True, generator=gen)
-        room = (self.lens[seq] - window + 1).clamp(min=1).double()
+        speed = None
+        if speed_range is not None:
+            lo, hi = math.log(speed_range[0]), math.log(speed_range[1])
+            speed = torch.exp(lo + (hi - lo) * torch.rand(n, generator=gen, dtype=torch.float64))
+        span = window if speed is None else torch.ceil((window - 1) * speed).long() + 1
+        room = (self.lens[seq] - span + 1).clamp(min=1).double()
         off = (torch.rand(n, generator=gen, dtype=torch.float64) * room).long()
-        return self.windows(seq, off, window)
+        return self.windows(seq, off, window, speed)
 
-    def windows(self, seq: Tensor, off: Tensor, window: int) -> dict[str, Tensor]:
-        t = off[:, None] + torch.arange(window)
+    def windows(self, seq: Tensor, off: Tensor, window: int,
+                speed: Tensor | None = None) -> dict[str, Tensor]:
         last = (self.lens[seq] - 1)[:, None]
-        mask = t <= last
-        idx = self.starts[seq][:, None] + torch.minimum(t, last)
-        rot = self.rot[idx]
-        return {"x": self.x[idx], "pos": self.pos[idx], "rot": rot, "mask": mask,
+        if speed is None:
+            t = off[:, None] + torch.arange(window)
+            mask = t <= last
+            idx = self.starts[seq][:, None] + torch.minimum(t, last)
+            x, pos, rot = self.x[idx], self.pos[idx], self.rot[idx]
+        else:
+            x, pos, rot, mask = self._time_warped(seq, off, window, speed, last)
+        return {"x": x, "pos": pos, "rot": rot, "mask": mask,
                 "measurements": self.meas[seq], "skeleton": self.skel[seq],
                 "initial_pose": rot[:, 0].unflatten(-1, (3, 3))}
+
+    def _time_warped(self, seq, off, window, speed, last):
+        """Playback-speed augmentation: the clip resampled at ``speed`` x real time. Frames
+        are interpolated linearly (60 Hz steps are small, so rotation matrices stay within a
+        fraction of a percent of orthonormal) and root-relative accelerations scale by
+        speed^2, which is exactly what synthesising the IMUs from the resampled motion gives.
+        The first frame is a stored one, so the initial pose is exact."""
+        t = off[:, None].double() + torch.arange(window, dtype=torch.float64) * speed[:, None]
+        mask = t <= last
+        t = torch.minimum(t, last.double())
+        i0 = t.floor().long()
+        i1 = torch.minimum(i0 + 1, last)
+        w = (t - i0).float()
+        base = self.starts[seq][:, None]
+        lerp = lambda a: torch.lerp(a[base + i0], a[base + i1], w.view(*w.shape, *[1] * (a.dim() - 1)))
+        x = lerp(self.x)
+        x[..., :3] *= (speed.float() ** 2).view(-1, 1, 1, 1)
+        return x, lerp(self.pos), lerp(self.rot), mask
 
     def fixed_windows(self, n: int, window: int, seed: int) -> dict[str, Tensor]:
         """The same ``n`` windows every time (validation)."""

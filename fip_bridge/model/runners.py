@@ -1,0 +1,40 @@
+"""The one place that turns a loaded model and a runner name into a streaming runner, for
+the server (``serve --runner``), ``bench`` and ``evaluate --runner`` alike, so an accuracy
+figure can always be measured on exactly the maths the server runs.
+
+- ``eager``: ``FIPStream``, the reference (the model's own modules, frame by frame);
+- ``fast``: ``FastFIPStream`` on torch (the same maths refactored, a few times fewer ops);
+- ``onnx``: that step on ONNX Runtime, float32 (equal to ``eager`` to float rounding);
+- ``onnx-int8``: ONNX Runtime with int8 matrix products (``onnx_export.quantize_int8``);
+- ``auto``: ``onnx-int8`` when ONNX Runtime is installed, else ``fast``.
+
+Other architectures (the TransPose-style peer) always run their own stream.
+"""
+
+from __future__ import annotations
+
+from .fip import FIP
+from .stream import make_stream
+
+RUNNERS = ("auto", "onnx-int8", "onnx", "fast", "eager")
+_BACKEND = {"onnx-int8": "onnxruntime-int8", "onnx": "onnxruntime", "fast": "torch"}
+
+
+def resolve_runner(runner: str) -> str:
+    """``auto`` -> the runner it stands for on this install; anything else checked."""
+    if runner not in RUNNERS:
+        raise ValueError(f"runner must be one of {', '.join(RUNNERS)}, not {runner!r}")
+    if runner == "auto":
+        from .fast import onnxruntime_available
+        return "onnx-int8" if onnxruntime_available() else "fast"
+    return runner
+
+
+def make_runner(model, runner: str = "eager", threads: int = 1):
+    """A streaming runner of ``model`` (eval mode): ``reset``/``reset_rows``/``step``/``delay``.
+    ``threads``: ONNX Runtime's intra-op threads (torch's are set process-wide)."""
+    runner = resolve_runner(runner)
+    if runner == "eager" or not isinstance(model, FIP):
+        return make_stream(model)
+    from .fast import FastFIPStream
+    return FastFIPStream(model, backend=_BACKEND[runner], threads=threads)
