@@ -160,7 +160,7 @@ def quantize_int8(graph: bytes, shapes: set[tuple[int, ...]]) -> bytes:
     int8 (ONNX Runtime's dynamic quantization: per-output-channel weight scales,
     activations quantized per call). ``_ort_stream`` passes the shared integral regressor's
     LSTM layers: 0.86 M of the 1.5 M weights of a step, the two largest products. Quantizing
-    the half-body LSTMs and the IK too is another 0.07 ms faster but adds 15-20% output
+    the half-body LSTMs and the IK too is another 0.07 ms faster but adds 18-59% output
     jitter (the per-call activation scales change every frame); these two add none
     (model card). Without VNNI, x86 int8 kernels can saturate, so the weights then keep 7
     bits (``reduce_range``), as ONNX Runtime's documentation advises."""

@@ -5,7 +5,8 @@ figure can always be measured on exactly the maths the server runs.
 - ``eager``: ``FIPStream``, the reference (the model's own modules, frame by frame);
 - ``fast``: ``FastFIPStream`` on torch (the same maths refactored, a few times fewer ops);
 - ``onnx``: that step on ONNX Runtime, float32 (equal to ``eager`` to float rounding);
-- ``onnx-int8``: ONNX Runtime with int8 matrix products (``onnx_export.quantize_int8``);
+- ``onnx-int8``: that graph with the shared integral LSTMs' products in int8
+  (``onnx_export.quantize_int8``; the same accuracy and jitter, a fifth to a half faster);
 - ``auto``: ``onnx-int8`` when ONNX Runtime is installed, else ``fast``.
 
 Other architectures (the TransPose-style peer) always run their own stream.

@@ -43,7 +43,8 @@ def add_arguments(p) -> None:
     p.add_argument("--performers", type=int, nargs="+", default=[1, 32, 64],
                    help="performer counts for the latency table")
     p.add_argument("--max-performers", type=int, default=128, help="capacity search limit")
-    p.add_argument("--threads", type=int, default=1, help="the server's torch threads")
+    p.add_argument("--threads", type=int, default=1, help="the server's threads for the model step (torch and "
+                   "ONNX Runtime)")
     p.add_argument("--runner", choices=RUNNERS, default="auto",
                    help="the server's model step (see fip-bridge serve --help)")
     p.add_argument("--stalled-client", action="store_true",
