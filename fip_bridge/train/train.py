@@ -157,6 +157,9 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     """Train and write ``out`` (the model checkpoint), ``out.train.pt`` (resume state),
     ``out.metrics.jsonl`` and ``out.png``; returns the last metrics row. ``stop_after``
     stops (resumably) after that many steps of this run."""
+    speeds = tuple(cfg.speed_range) if cfg.speed_range[0] > 0 else None
+    if speeds is not None and not 0 < speeds[0] <= speeds[1]:  # before minutes of loading
+        raise ValueError(f"speed range {speeds}: write LO HI with 0 < LO <= HI, e.g. 0.8 1.25")
     rank, world = _dist()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -182,9 +185,6 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         if rank == 0 and progress:
             print(f"train: starting from the weights of {cfg.init}")
     model = model.to(device)
-    speeds = tuple(cfg.speed_range) if cfg.speed_range[0] > 0 else None
-    if speeds is not None and not 0 < speeds[0] <= speeds[1]:
-        raise ValueError(f"speed range {speeds}: write LO HI with 0 < LO <= HI, e.g. 0.8 1.25")
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     steps_per_epoch = max(1, train_set.frames // (cfg.batch * cfg.window * world))
