@@ -12,6 +12,7 @@ from fip_bridge.imu.normalization import normalize, normalize_np
 from fip_bridge.model import FIP
 from fip_bridge.model.fast import FastFIPStream
 from fip_bridge.server.config import DEFAULT_MEASUREMENTS, PerformerConfig, default_sites
+from fip_bridge.outputs.protocol import SetMeasurements
 from fip_bridge.server.engine import Engine
 from fip_bridge.server.profile import STAGES, StageTimes
 from fip_bridge.sensors.sample import SensorSample
@@ -69,3 +70,48 @@ def test_engine_pose_equals_torch_fk_of_its_rotations_and_profiles_every_stage()
     s = StageTimes.summary(e.profile.ms[:e.profile.frames])
     assert s["frames"] == 20 and set(STAGES) <= set(s)
     assert s["model"]["median_ms"] > 0 and s["fk"]["median_ms"] > 0
+
+
+def test_fused_frame_graph_gives_the_numpy_stages_poses():
+    """The ONNX runners' one-graph frame (calibration .. quaternions) against the same model
+    step run unfused (float ONNX): calibrated performers, gait translation, a performer that
+    starts late (reset_rows), a body change mid-way, and a NaN forced into a row's samples."""
+    from fip_bridge.sensors.calibration import Calibration
+    from fip_bridge.server.frame_graph import FusedFrameRunner
+    torch.manual_seed(0)
+    model = FIP().eval()
+    g = torch.Generator().manual_seed(3)
+    cals = {i: Calibration(R.axis_angle_to_matrix(torch.randn(3, generator=g)),
+                           R.axis_angle_to_matrix(torch.randn(6, 3, generator=g)),
+                           8.0 * torch.randn(6, 3, generator=g)) for i in (0, 2)}
+
+    def engine(stream):
+        perf = [PerformerConfig(i, f"p{i}", dict(DEFAULT_MEASUREMENTS), default_sites(i)) for i in range(3)]
+        return Engine(perf, stream, translation=True, calibrations=cals)
+
+    fused, plain = engine(FusedFrameRunner(model, int8=False)), engine(FastFIPStream(model, backend="onnxruntime"))
+    assert fused._fused and not plain._fused
+    worst, frames = 0.0, 0
+    for k in range(40):
+        for e in (fused, plain):
+            for pid in range(3):
+                if pid == 1 and k < 10:
+                    continue  # performer 1 starts late: its row alone restarts
+                e.ingest([SensorSample("udp", f"{pid}:{SITES[i]}", *motion(k + 7 * pid, i), k / 60)
+                          for i in range(6)], k / 60)
+            if k == 20:
+                e.command(SetMeasurements(2, (1, 1.9, 0.7, 0.95)), k / 60)
+            if k == 30:
+                e.rows.ori[0, 1] = np.nan   # past the sample checks: the graph must hold it off
+        a, b = fused.step(k / 60), plain.step(k / 60)
+        assert [p.performer for p in a] == [p.performer for p in b]
+        for pa, pb in zip(a, b):
+            assert pa.flags == pb.flags and pa.seq == pb.seq
+            for f in ("local_quats", "global_quats", "world_positions", "root_position"):
+                worst = max(worst, float(np.abs(getattr(pa, f) - getattr(pb, f)).max()))
+            assert np.isfinite(pa.world_positions).all()
+            assert np.allclose((pa.global_quats.astype(np.float64) ** 2).sum(-1), 1.0, atol=1e-5)
+            frames += 1
+    assert frames == 3 * 40 - 10 and worst < 1e-5, worst
+    s = StageTimes.summary(fused.profile.ms[:fused.profile.frames])
+    assert s["model"]["median_ms"] > 0 and s["normalisation"]["median_ms"] == 0

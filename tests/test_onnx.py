@@ -120,3 +120,13 @@ def test_int8_runner_is_quantized_and_close_to_float(exported):
     assert 0.0 < worst < 0.05, worst   # quantized (not the float graph), yet centimetre-close
     q8.reset_rows([1], meas[1:], pose[1:])   # restarts work on the quantized runner too
     assert torch.isfinite(q8.step(x[0])["joint_positions"]).all()
+    # exactly the six LSTM layers' products are int8 (2 integral, 2 per half-body regressor)
+    import io
+    import onnx
+    from fip_bridge.model.fast import prepare
+    from fip_bridge.model.onnx_export import export, int8_shapes, quantize_int8
+    buf = io.BytesIO()
+    export(model, buf)
+    g = onnx.load_from_string(quantize_int8(buf.getvalue(), int8_shapes(prepare(model))))
+    ops = [n.op_type for n in g.graph.node]
+    assert ops.count("DynamicQuantizeLinear") == 6 and len(int8_shapes(prepare(model))) == 4

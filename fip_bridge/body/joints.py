@@ -27,6 +27,21 @@ MIRROR_JOINTS: tuple[int, ...] = tuple(
 # are identity in the local frame (ankles' children, wrists, hands).
 REGRESSED_JOINTS: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19)
 IGNORED_JOINTS: tuple[int, ...] = (7, 8, 10, 11, 20, 21, 22, 23)
+
+
+def _world_source() -> tuple[int, ...]:
+    """Per joint, the index into ``REGRESSED_JOINTS`` of the root-frame rotation its world
+    rotation is (an ignored joint turns with its parent); -1 for the root (its world rotation
+    is the pelvis sensor's)."""
+    reg = {j: i for i, j in enumerate(REGRESSED_JOINTS)}
+    src = [-1] * NUM_JOINTS
+    for j in range(1, NUM_JOINTS):
+        src[j] = src[PARENTS[j]] if j in IGNORED_JOINTS else reg[j]
+    assert all(s >= 0 for s in src[1:]), "every joint but the root hangs from an estimated one"
+    return tuple(src)
+
+
+WORLD_SOURCE: tuple[int, ...] = _world_source()
 # The 19 joints whose positions are supervised; also the rows of the 19x3 T-pose skeleton.
 POSITION_JOINTS: tuple[int, ...] = (
     1, 2, 3, 4, 5, 6, 7, 8, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21,

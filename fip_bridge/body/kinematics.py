@@ -66,7 +66,7 @@ def forward_kinematics(
 
 
 @functools.lru_cache(maxsize=8)
-def _chains(parents: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+def bone_chains(parents: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """``(parent of each non-root joint, A (J, J - 1))`` with ``A[j, b - 1] = 1`` when bone
     ``b`` (joint b's offset) lies on the chain from the root to joint ``j``."""
     a = np.zeros((len(parents), len(parents) - 1), np.float32)
@@ -84,6 +84,6 @@ def joint_positions_np(glob: np.ndarray, offsets: np.ndarray, root: np.ndarray,
     per-joint loop: every bone ``G_parent(j) off_j`` at once, then each joint sums the bones
     down its chain (one matmul). ``glob (..., J, 3, 3)``, ``offsets (..., J, 3)`` (from
     :func:`rest_offsets`), ``root (..., 3)`` -> ``(..., J, 3)``."""
-    par, chain = _chains(tuple(parents))
+    par, chain = bone_chains(tuple(parents))
     bones = (glob[..., par, :, :] @ offsets[..., 1:, :, None])[..., 0]
     return root[..., None, :] + chain.astype(bones.dtype) @ bones

@@ -65,38 +65,26 @@ def xyzw_to_wxyz(q: Tensor) -> Tensor:
 
 
 def quat_to_matrix(q: Tensor) -> Tensor:
-    w, x, y, z = quat_normalize(q).unbind(-1)
-    r = torch.stack((
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ), dim=-1)
-    return r.reshape(q.shape[:-1] + (3, 3))
+    """One outer product and one matmul (a compact graph when exported); dividing by
+    ``|q|^2`` stands for normalising ``q`` first."""
+    quad = torch.as_tensor(_QUAD, dtype=q.dtype, device=q.device)
+    r = (q[..., :, None] * q[..., None, :]).flatten(-2) @ quad
+    return (r / (q * q).sum(-1, keepdim=True).clamp_min(_EPS)).unflatten(-1, (3, 3))
 
 
 def matrix_to_quat(m: Tensor) -> Tensor:
-    """Robust for every rotation: picks the largest of the four candidate pivots."""
-    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
-    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
-    # 4*w^2, 4*x^2, 4*y^2, 4*z^2
-    sq = torch.stack((1 + m00 + m11 + m22, 1 + m00 - m11 - m22,
-                      1 - m00 + m11 - m22, 1 - m00 - m11 + m22), dim=-1)
-    r = torch.sqrt(sq.clamp_min(0.0)).clamp_min(_EPS)  # 2*|component|
-    cand = torch.stack((
-        torch.stack((r[..., 0] ** 2, m21 - m12, m02 - m20, m10 - m01), -1) / (2 * r[..., 0:1]),
-        torch.stack((m21 - m12, r[..., 1] ** 2, m01 + m10, m02 + m20), -1) / (2 * r[..., 1:2]),
-        torch.stack((m02 - m20, m01 + m10, r[..., 2] ** 2, m12 + m21), -1) / (2 * r[..., 2:3]),
-        torch.stack((m10 - m01, m02 + m20, m12 + m21, r[..., 3] ** 2), -1) / (2 * r[..., 3:4]),
-    ), dim=-2)
-    best = sq.argmax(dim=-1, keepdim=True)
-    q = torch.gather(cand, -2, best[..., None].expand(best.shape + (4,))).squeeze(-2)
-    return quat_canonical(quat_normalize(q))
+    """Robust for every rotation: the largest of the four pivots (``4 w^2 .. 4 z^2``, all
+    from one matmul), whose row of the pivot table is ``4 q_k q``; ``w >= 0``."""
+    pm = torch.as_tensor(_PIVOT_M, dtype=m.dtype, device=m.device)
+    v = m.flatten(-2) @ pm + torch.as_tensor(_PIVOT_C, dtype=m.dtype, device=m.device)
+    rows = torch.as_tensor(_PIVOT_ROWS, device=m.device)[v[..., :4].argmax(-1)]
+    q = torch.gather(v, -1, rows)
+    q = q / (q * q).sum(-1, keepdim=True).sqrt().clamp_min(_EPS)
+    return torch.where(q[..., :1] < 0, -q, q)
 
 
-
-# -- numpy twins for the server's per-frame path (a few microseconds per call where torch
-# -- spends tens on op overhead); the same formulas, held to the torch ones by the tests
+# -- the conversion tables (torch and numpy share them), and numpy twins for the server's
+# -- per-frame path (a few microseconds per call where torch spends tens on op overhead)
 
 def _quadratic_form() -> np.ndarray:
     """(16, 9): a rotation matrix's entries as quadratic forms of (w, x, y, z), homogeneous

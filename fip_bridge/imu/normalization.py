@@ -45,6 +45,12 @@ def normalize(ori: Tensor, acc: Tensor, acc_scale: float = ACC_SCALE) -> Normali
     recurrent state would poison every later frame).
     """
     check_imu(ori, acc, time_axis=False)
+    return normalize_unchecked(ori, acc, acc_scale)
+
+
+def normalize_unchecked(ori: Tensor, acc: Tensor, acc_scale: float = ACC_SCALE) -> NormalizedImu:
+    """:func:`normalize` without its checks, for graphs traced for export (a check on the
+    values cannot be traced); the caller guards against non-finite input."""
     idx = _NON_ROOT.to(ori.device)
     root = ori[..., ROOT_SENSOR, :, :]
     root_t = root.transpose(-1, -2)

@@ -295,8 +295,8 @@ class FastFIPStream:
     """Drop-in for ``FIPStream`` (same ``reset``/``step``/``delay``, same outputs to float
     rounding). ``backend``: ``"torch"`` runs ``step_core`` eagerly; ``"onnxruntime"`` exports
     it in memory at construction (~2 s) and runs one ONNX Runtime call per frame, about
-    twice as fast for one performer; ``"onnxruntime-int8"``: the same graph with the shared
-    integral LSTMs' products in int8 (``onnx_export.quantize_int8``: not bit-equal, the same
+    twice as fast for one performer; ``"onnxruntime-int8"``: the same graph with every LSTM
+    layer's product in int8 (``onnx_export.quantize_int8``: not bit-equal, the same
     metrics to the second decimal, a fifth faster at one performer and nearly half at 32);
     ``"auto"`` picks ONNX Runtime (float) when it is installed. ``local_rotations=False``
     (torch backend) skips the 24 local rotations."""

@@ -121,6 +121,7 @@ class OnnxFIPStream:
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         src = path if isinstance(path, bytes) else str(path)
         self.session = ort.InferenceSession(src, opts, providers=["CPUExecutionProvider"])
+        self._outputs = [o.name for o in self.session.get_outputs()]
         self.model, self.w = model, prepare(model) if weights is None else weights
         self.feeds: dict[str, np.ndarray] | None = None
 
@@ -149,21 +150,26 @@ class OnnxFIPStream:
         b = self.feeds["context"].shape[0]
         if tuple(x.shape) != (b, 5, 12):
             raise ValueError(f"expected x ({b}, 5, 12), got {tuple(x.shape)}")
-        self.feeds["x"] = np.ascontiguousarray(x.numpy(), dtype=np.float32)
-        out = self.session.run(None, self.feeds)
-        self.feeds["state_integral"], self.feeds["state_upper"], self.feeds["state_lower"] = out[4:]
-        return {k: torch.from_numpy(v) for k, v in zip(OUTPUTS[:4], out[:4])}
+        out = self.run({"x": np.ascontiguousarray(x.numpy(), dtype=np.float32)})
+        return {k: torch.from_numpy(out[k]) for k in OUTPUTS[:4]}
+
+    def run(self, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """One ``session.run`` on the kept states and contexts plus ``feeds``: the new states
+        are kept, every output is returned by name. Any graph with this state contract runs
+        here (the server's fused frame graph too)."""
+        self.feeds.update(feeds)
+        out = dict(zip(self._outputs, self.session.run(None, self.feeds)))
+        for k in INPUTS[1:4]:
+            self.feeds[k] = out["new_" + k]
+        return out
 
 
 def quantize_int8(graph: bytes, shapes: set[tuple[int, ...]]) -> bytes:
     """The step graph with the matrix products whose weights have one of ``shapes`` in
     int8 (ONNX Runtime's dynamic quantization: per-output-channel weight scales,
-    activations quantized per call). ``_ort_stream`` passes the shared integral regressor's
-    LSTM layers: 0.86 M of the 1.5 M weights of a step, the two largest products. Quantizing
-    the half-body LSTMs and the IK too is another 0.07 ms faster but adds 18-59% output
-    jitter (the per-call activation scales change every frame); these two add none
-    (model card). Without VNNI, x86 int8 kernels can saturate, so the weights then keep 7
-    bits (``reduce_range``), as ONNX Runtime's documentation advises."""
+    activations quantized per call). ``_ort_stream`` passes :func:`int8_shapes`. Without
+    VNNI, x86 int8 kernels can saturate, so the weights then keep 7 bits (``reduce_range``),
+    as ONNX Runtime's documentation advises."""
     import logging
     import tempfile
 
@@ -195,6 +201,16 @@ def quantize_int8(graph: bytes, shapes: set[tuple[int, ...]]) -> bytes:
         root.removeFilter(hush)
 
 
+def int8_shapes(w) -> set[tuple[int, ...]]:
+    """The weights the int8 runner quantizes: every LSTM layer's product, the shared integral
+    regressor's two and the half-body regressors' four (1.32 M of a step's 1.5 M weights).
+    They add no error and no jitter (model card). The IK and the decoders stay float: with
+    them in int8 too the output jitters 18-59% more (the per-call activation scales change
+    every frame, and those products feed the pose directly)."""
+    lstms = list(w.int_lstm) + [layer for half in w.half_lstm for layer in half]
+    return {tuple(wt.shape) for wt, _ in lstms}   # (in + H, 4H) per layer
+
+
 def _int8_dot_product() -> bool:
     """Whether this CPU has int8 dot-product instructions (x86 VNNI; any ARM64)."""
     import platform
@@ -213,8 +229,7 @@ def _ort_stream(model: FIP, w, threads: int, int8: bool = False) -> OnnxFIPStrea
     import io
     buf = io.BytesIO()
     export(model, buf)
-    shapes = {tuple(wt.shape) for wt, _ in w.int_lstm}   # (in + H, 4H) per layer
-    graph = quantize_int8(buf.getvalue(), shapes) if int8 else buf.getvalue()
+    graph = quantize_int8(buf.getvalue(), int8_shapes(w)) if int8 else buf.getvalue()
     return OnnxFIPStream(model, graph, threads=threads, weights=w)
 
 

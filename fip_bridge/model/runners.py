@@ -5,11 +5,13 @@ figure can always be measured on exactly the maths the server runs.
 - ``eager``: ``FIPStream``, the reference (the model's own modules, frame by frame);
 - ``fast``: ``FastFIPStream`` on torch (the same maths refactored, a few times fewer ops);
 - ``onnx``: that step on ONNX Runtime, float32 (equal to ``eager`` to float rounding);
-- ``onnx-int8``: that graph with the shared integral LSTMs' products in int8
+- ``onnx-int8``: that graph with every LSTM layer's product in int8
   (``onnx_export.quantize_int8``; the same accuracy and jitter, a fifth to a half faster);
 - ``auto``: ``onnx-int8`` when ONNX Runtime is installed, else ``fast``.
 
-Other architectures (the TransPose-style peer) always run their own stream.
+Other architectures (the TransPose-style peer) always run their own stream. In the server,
+``onnx`` and ``onnx-int8`` run the whole frame (calibration to quaternions) as one graph
+(``server.frame_graph``), built on the same step graph.
 """
 
 from __future__ import annotations

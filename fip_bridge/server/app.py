@@ -422,10 +422,14 @@ async def run_server(cfg: ServerConfig, stream, seconds: float | None = None,
 
 
 def load_stream(checkpoint: str = "default", runner: str = "auto", threads: int = 1):
-    """A checkpoint path, or ``"default"`` (the shipped model) -> its streaming runner
-    (``model.runners``: auto, onnx-int8, onnx, fast, eager)."""
-    from ..model import load_checkpoint, resolve_checkpoint
+    """A checkpoint path, or ``"default"`` (the shipped model) -> the engine's runner
+    (``model.runners``: auto, onnx-int8, onnx, fast, eager); a FIP model on an ONNX runner
+    runs the whole frame as one graph (``frame_graph.FusedFrameRunner``)."""
+    from ..model import FIP, load_checkpoint, resolve_checkpoint
     from ..model.runners import make_runner, resolve_runner
-    resolve_runner(runner)   # a bad name fails before the checkpoint loads
+    name = resolve_runner(runner)   # a bad name fails before the checkpoint loads
     model, _, _ = load_checkpoint(resolve_checkpoint(checkpoint))
+    if isinstance(model, FIP) and name in ("onnx", "onnx-int8"):
+        from .frame_graph import FusedFrameRunner
+        return FusedFrameRunner(model.eval(), int8=name == "onnx-int8", threads=threads)
     return make_runner(model.eval(), runner, threads)

@@ -15,6 +15,12 @@ one numpy operation for all of them (no per-joint or per-site Python):
   never leaves: the last good pose is held and counted);
 - poses: one ``PerformerPose`` per active performer, views into the batch's arrays.
 
+With a runner that has ``step_frame`` (``frame_graph.FusedFrameRunner``, what the ``onnx``
+and ``onnx-int8`` runners are in the server) calibration, normalisation, the model and FK
+are one graph call from the raw samples to the quaternions: those stages' times are then
+inside "model", and only translation (it needs the model's joints) and adding the root run
+around it.
+
 No sockets or threads; every call takes ``now`` (seconds, the server's monotonic clock), and
 the same calls with the same arguments give the same poses bit for bit, which is what lets
 a recording be re-run offline (``offline.run_offline``). Stage wall times go to
@@ -30,7 +36,7 @@ import numpy as np
 import torch
 
 from ..body import rotations as R
-from ..body.joints import IGNORED_JOINTS, NUM_JOINTS, PARENTS, REGRESSED_JOINTS
+from ..body.joints import NUM_JOINTS, WORLD_SOURCE
 from ..body.joints import SENSOR_SITES as _SITES
 from ..body.kinematics import joint_positions_np, rest_offsets
 from ..body.shapes import default_table
@@ -48,19 +54,7 @@ from .profile import StageTimes
 
 
 
-def _world_source() -> np.ndarray:
-    """Per joint, its rotation's index into the model's 15 root-frame globals: joints the
-    model does not estimate (local identity) turn with their parent; -1: the root's own
-    (identity: the world rotation is the pelvis sensor's)."""
-    reg = {j: i for i, j in enumerate(REGRESSED_JOINTS)}
-    src = [-1] * NUM_JOINTS
-    for j in range(1, NUM_JOINTS):
-        src[j] = src[PARENTS[j]] if j in IGNORED_JOINTS else reg[j]
-    assert all(s >= 0 for s in src[1:]), "every joint but the root hangs from an estimated one"
-    return np.array(src)
-
-
-_SRC = _world_source()
+_SRC = np.array(WORLD_SOURCE)
 
 
 class EngineError(Exception):
@@ -116,6 +110,7 @@ class Engine:
                  calibrations: dict[int, Calibration] | None = None):
         cals = calibrations or {}
         self.stream = stream
+        self._fused = hasattr(stream, "step_frame")   # a runner of the whole frame graph
         self.fps = float(fps)
         self.period = 1.0 / self.fps
         self.translation = bool(translation)
@@ -241,21 +236,32 @@ class Engine:
         ori_q, acc, state = self._assemble(now)
         prof.mark("assemble")
         self._run_calibrators(now)
-        ori, acc = self._calibrated(ori_q, acc)
-        prof.mark("calibration")
-        x, root_ori = normalize_np(ori, acc)
-        bad = ~np.isfinite(x).all(axis=(1, 2))
-        if bad.any():  # cannot happen from checked samples; never let NaN into the LSTM state
-            x[bad], root_ori[bad] = 0.0, np.eye(3, dtype=np.float32)
-        prof.mark("normalisation")
-        self._restart_rows()
-        out = self.stream.step(torch.from_numpy(x))
-        glob = out["global_rotations"].numpy()
-        local = out["local_rotations"].numpy()
-        prof.mark("model")
-        root = self._translate(out, acc, root_ori)
-        prof.mark("translation")
-        lq, gq, pos, good = self._kinematics(root_ori, glob, local, root)
+        if self._fused:   # one graph from raw samples to quaternions (server.frame_graph)
+            self._calibration_terms()
+            prof.mark("calibration")
+            self._restart_rows()
+            out = self.stream.step_frame(ori_q, acc, self._w, self._s, self._o, self.offsets)
+            prof.mark("model")
+            root = self._translate(out["joint_positions"], out["acc_world"], out["root_ori"])
+            prof.mark("translation")
+            lq, gq, pos = out["local_quats"], out["global_quats"], out["positions"] + root[:, None]
+            good = out["good"] & np.isfinite(root).all(-1)
+        else:
+            ori, acc = self._calibrated(ori_q, acc)
+            prof.mark("calibration")
+            x, root_ori = normalize_np(ori, acc)
+            bad = ~np.isfinite(x).all(axis=(1, 2))
+            if bad.any():  # cannot happen from checked samples; never let NaN into the LSTM state
+                x[bad], root_ori[bad] = 0.0, np.eye(3, dtype=np.float32)
+            prof.mark("normalisation")
+            self._restart_rows()
+            out = self.stream.step(torch.from_numpy(x))
+            prof.mark("model")
+            joints = out["joint_positions"].numpy() if self.translation else None
+            root = self._translate(joints, acc, root_ori)
+            prof.mark("translation")
+            lq, gq, pos, good = self._kinematics(root_ori, out["global_rotations"].numpy(),
+                                                 out["local_rotations"].numpy(), root)
         prof.mark("fk")
         poses = self._poses(now, lq, gq, pos, good, state)
         prof.mark("poses")
@@ -294,9 +300,9 @@ class Engine:
                     self.events.append(Calibrated(p.cfg.id, p.calibration))
                 self._cal_event(p)
 
-    def _calibrated(self, ori_q: np.ndarray, acc: np.ndarray):
-        """``Calibration.apply`` for all performers at once (float32): the terms are
-        stacked once per change of any performer's calibration."""
+    def _calibration_terms(self) -> None:
+        """``Calibration.apply``'s terms for all performers at once (float32, ``W R S`` and
+        ``W a - o``), stacked anew only when some performer's calibration changed."""
         cals = tuple(p.calibration or _IDENTITY for p in self.performers)
         # by identity, holding them: a freed calibration's id can never be mistaken for a new one's
         if self._cal_key is None or any(a is not b for a, b in zip(cals, self._cal_key)):
@@ -305,8 +311,11 @@ class Engine:
             self._wt = np.swapaxes(self._w[:, 0], -1, -2)
             self._s = np.stack([c.sensor2bone.numpy() for c in cals]).astype(np.float32)
             self._o = np.stack([c.acc_offset.numpy() for c in cals]).astype(np.float32)
-        rot = R.quat_to_matrix_np(ori_q)
-        return self._w @ rot @ self._s, acc @ self._wt - self._o
+
+    def _calibrated(self, ori_q: np.ndarray, acc: np.ndarray):
+        """``Calibration.apply`` for all performers at once, numpy (the unfused runners)."""
+        self._calibration_terms()
+        return self._w @ R.quat_to_matrix_np(ori_q) @ self._s, acc @ self._wt - self._o
 
     def _restart_rows(self) -> None:
         """Restart the model rows of performers that start, calibrate or change body."""
@@ -326,11 +335,11 @@ class Engine:
             if p.translator is not None:
                 p.translator.reset()
 
-    def _translate(self, out, acc: np.ndarray, root_ori: np.ndarray) -> np.ndarray:
-        """Each performer's root position: the rest pelvis, or the gait translator's."""
+    def _translate(self, joints, acc: np.ndarray, root_ori: np.ndarray) -> np.ndarray:
+        """Each performer's root position: the rest pelvis, or the gait translator's (from
+        the model's ``joints (B, 19, 3)``)."""
         root = self.offsets[:, 0].copy()
         if self.translation:
-            joints = out["joint_positions"].numpy()
             for p in self.performers:
                 if p.active:
                     i = p.index

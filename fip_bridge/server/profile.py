@@ -19,7 +19,8 @@ STAGES = (
     "assemble",       # the batch's latest samples read out, site states, pacing
     "calibration",    # calibrators (while one runs), then W R S and W a - o for everyone
     "normalisation",  # FIP's root-relative inputs, all performers at once
-    "model",          # restarts (reset_rows) and the batched model step
+    "model",          # restarts (reset_rows) and the batched model step (with the fused
+                      #   frame graph also calibration's W R S, normalisation and FK)
     "translation",    # gait translation (with --translation)
     "fk",             # world rotations, joint positions, quaternions, the finite check
     "poses",          # one PerformerPose per active performer, flags

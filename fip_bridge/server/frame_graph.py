@@ -1,0 +1,129 @@
+"""The server's frame as ONE ONNX Runtime call: calibration, normalisation, the FIP step,
+world rotations, forward kinematics, quaternions and the finite/unit check, fused.
+
+Why: for one performer the numpy stages around the model are ~60 small calls, each a few
+microseconds, and after the 16 ms between frames every one of them runs cold. In one graph
+they cost a few microseconds in all (``bench server``'s stages show the difference: with
+this runner "calibration", "normalisation" and "fk" are inside "model").
+
+The graph is the same torch formulas the rest of the package uses (``body.rotations``,
+``imu.normalization``, ``model.fast.step_core``), traced once; the numpy twins in
+``engine.py`` remain for the runners that are not ONNX (eager, fast, the TransPose peer).
+
+Inputs (``B`` performers): ``ori_q (B, 6, 4)`` and ``acc (B, 6, 3)`` as the sensors gave
+them; the calibration terms ``world2body (B, 1, 3, 3)``, ``sensor2bone (B, 6, 3, 3)``,
+``acc_offset (B, 6, 3)``; the bone ``offsets (B, 24, 3)``; the step graph's states and
+context (``model.onnx_export``). Outputs: ``local_quats``, ``global_quats (B, 24, 4)``,
+``positions (B, 24, 3)`` relative to the root (the caller adds it: translation runs after),
+``root_ori (B, 3, 3)``, the calibrated ``acc_world (B, 6, 3)``, ``joint_positions (B, 19, 3)``,
+``good (B,)`` and the new states.
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from ..body import rotations as R
+from ..body.joints import PARENTS, WORLD_SOURCE
+from ..body.kinematics import bone_chains
+from ..imu.normalization import normalize_unchecked
+from ..model.fast import context, prepare, step_core, zero_state
+from ..model.fip import FIP
+from ..model.onnx_export import INPUTS as STEP_INPUTS
+from ..model.onnx_export import (OnnxFIPStream, int8_shapes, pack_context, pack_state, quantize_int8,
+                                 unpack_context, unpack_state)
+
+FRAME_INPUTS = ("ori_q", "acc", "world2body", "sensor2bone", "acc_offset", "offsets") + STEP_INPUTS[1:]
+FRAME_OUTPUTS = ("local_quats", "global_quats", "positions", "root_ori", "acc_world", "joint_positions",
+                 "good", "new_state_integral", "new_state_upper", "new_state_lower")
+
+
+class FrameGraph(nn.Module):
+    """What is exported: raw samples and calibration terms -> quaternions and positions."""
+
+    def __init__(self, w):
+        super().__init__()
+        self.w = w
+        self.src = torch.as_tensor(WORLD_SOURCE[1:])
+        par, chain = bone_chains(tuple(PARENTS))
+        self.par, self.chain = torch.as_tensor(par), torch.as_tensor(chain)
+
+    def forward(self, ori_q, acc, world2body, sensor2bone, acc_offset, offsets,
+                state_integral, state_upper, state_lower, context):
+        w, b = self.w, ori_q.shape[0]
+        # calibration (Calibration.apply): W R S, W a - o
+        ori = world2body @ R.quat_to_matrix(ori_q) @ sensor2bone
+        acc = (acc[..., None, :] @ world2body.transpose(-1, -2))[..., 0, :] - acc_offset
+        x, root_ori = normalize_unchecked(ori, acc)
+        # never let a non-finite input into the LSTM state (checked samples cannot carry one);
+        # s - s is 0 exactly when the sum is finite: three nodes where isfinite().all() is ten
+        s = x.sum((1, 2), keepdim=True)
+        ok = (s - s) == 0
+        x = torch.where(ok, x, 0.0)
+        root_ori = torch.where(ok, root_ori, torch.eye(3))
+        state = unpack_state(w, state_integral, state_upper, state_lower)
+        _, joints, glob, loc, new = step_core(w, x, unpack_context(w, context), state)
+        # world rotations R_root G (unestimated joints turn with their parent), positions
+        world = torch.cat((root_ori[:, None], root_ori[:, None] @ glob[:, self.src]), 1)
+        bones = (world[:, self.par] @ offsets[:, 1:, :, None])[..., 0]
+        pos = self.chain @ bones
+        local = torch.cat((root_ori[:, None], loc[:, 1:]), 1)
+        q = R.matrix_to_quat(torch.stack((local, world)))
+        # usable: unit quaternions (their summed error is small; NaN fails) and finite positions
+        err = ((q * q).sum(-1) - 1.0).abs().sum((0, 2))
+        p = pos.sum((1, 2))
+        good = (err + (p - p)) < 1e-3
+        s_int, s_up, s_low = pack_state(w, new, b)
+        return q[0], q[1], pos, root_ori, acc, joints.reshape(b, 19, 3), good, s_int, s_up, s_low
+
+
+def export_frame_graph(model: FIP, w, opset: int = 17) -> bytes:
+    """The fused frame graph of ``model`` (eval mode) as ONNX bytes, batch axis dynamic."""
+    b = 2
+    ctx, _ = context(w, model, torch.tensor([[0.0, 1.7, 0.6, 0.8]] * b), torch.eye(3).expand(b, 15, 3, 3))
+    q = torch.zeros(b, 6, 4)
+    q[..., 0] = 1.0
+    eye = torch.eye(3)
+    args = (q, torch.zeros(b, 6, 3), eye.expand(b, 1, 3, 3).contiguous(), eye.expand(b, 6, 3, 3).contiguous(),
+            torch.zeros(b, 6, 3), torch.zeros(b, 24, 3), *pack_state(w, zero_state(w, b), b), pack_context(ctx))
+    dyn = {k: {0: "batch"} for k in FRAME_INPUTS + FRAME_OUTPUTS}
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # the TorchScript exporter's deprecation notice
+        torch.onnx.export(FrameGraph(w), args, buf, input_names=list(FRAME_INPUTS),
+                          output_names=list(FRAME_OUTPUTS), dynamic_axes=dyn, opset_version=opset,
+                          dynamo=False, do_constant_folding=True)
+    return buf.getvalue()
+
+
+class FusedFrameRunner:
+    """The engine's runner for the ``onnx`` and ``onnx-int8`` runners: ``reset`` and
+    ``reset_rows`` as every runner has, and ``step_frame`` in place of ``step``."""
+
+    delay = 0
+
+    def __init__(self, model: FIP, int8: bool = True, threads: int = 1):
+        if not isinstance(model, FIP):
+            raise TypeError(f"the fused frame runs FIP models, not {type(model).__name__}")
+        w = prepare(model)
+        graph = export_frame_graph(model, w)
+        if int8:
+            graph = quantize_int8(graph, int8_shapes(w))
+        self.runner = "onnx-int8" if int8 else "onnx"
+        self._ort = OnnxFIPStream(model, graph, threads=threads, weights=w)
+
+    def reset(self, measurements: Tensor, initial_pose: Tensor) -> dict[str, Tensor]:
+        return self._ort.reset(measurements, initial_pose)
+
+    def reset_rows(self, idx, measurements: Tensor, initial_pose: Tensor) -> None:
+        self._ort.reset_rows(idx, measurements, initial_pose)
+
+    def step_frame(self, ori_q, acc, world2body, sensor2bone, acc_offset, offsets) -> dict[str, np.ndarray]:
+        """One frame for every performer (float32 arrays, shapes in the module docstring)."""
+        return self._ort.run({"ori_q": ori_q, "acc": acc, "world2body": world2body,
+                              "sensor2bone": sensor2bone, "acc_offset": acc_offset, "offsets": offsets})
