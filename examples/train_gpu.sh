@@ -8,8 +8,12 @@
 # (ROW-sSEED.pt with its .metrics.jsonl / .png), eval-ROW-sSEED.json, and summary.json
 # (mean and spread over seeds per row). Runs one process per GPU under torchrun.
 # Everything is resumable: run the same command again after an interruption.
+# Every row gets the shipped model's whole recipe: stage 1 (EPOCHS epochs), then the same
+# one-epoch fine-tunes the default went through (FINETUNES below, model card "Training"),
+# each starting from the previous stage's weights; the last stage is the row's checkpoint.
 # Environment: DEVICE (default cuda), ROWS (default "none no-shape mlp-ik no-shared-integral
-# add-shape transpose"), GPUS (default: all visible), MOCAP (default ../shared/mocap).
+# add-shape transpose"), GPUS (default: all visible), MOCAP (default ../shared/mocap),
+# FINETUNE=0 to stop after stage 1.
 set -euo pipefail
 OUT=${1:?usage: train_gpu.sh OUT [SEEDS] [EPOCHS]}
 SEEDS=${2:-"0 1"}
@@ -17,6 +21,14 @@ EPOCHS=${3:-12}
 DEVICE=${DEVICE:-cuda}
 ROWS=${ROWS:-"none no-shape mlp-ik no-shared-integral add-shape transpose"}
 MOCAP=${MOCAP:-../shared/mocap}
+FINETUNE=${FINETUNE:-1}
+W1200="--speed-range 0.8 1.25 --window 1200 --batch 6"
+FINETUNES=(   # name, then its options (with --epochs 1 --init <the previous stage>)
+    "speed --lr 3e-4 --speed-range 0.8 1.25"
+    "w1200 --lr 3e-4 $W1200"
+    "cmu8 --lr 3e-4 $W1200 --family-weights cmu=0.8,bandai=0.1,reactidle=0.1"
+    "cmu8b --lr 2e-4 $W1200 --family-weights cmu=0.8,bandai=0.1,reactidle=0.1"
+)
 mkdir -p "$OUT"
 DATA=${DATA:-$OUT/dataset}
 if [ "$DEVICE" = cuda ]; then
@@ -41,6 +53,18 @@ for row in $ROWS; do
         torchrun --standalone --nproc_per_node "$GPUS" -m fip_bridge.cli train --data "$DATA" \
             --out "$ck" --arch "$arch" --ablation "$ablation" --seed "$seed" \
             --epochs "$EPOCHS" --device "$DEVICE" $AMP $resume --quiet
+        if [ "$FINETUNE" = 1 ]; then
+            for stage in "${FINETUNES[@]}"; do
+                name=${stage%% *}; opts=${stage#* }
+                next="$OUT/$row-s$seed-$name.pt"
+                resume=; [ -f "${next%.pt}.train.pt" ] && resume=--resume
+                # shellcheck disable=SC2086  # opts is a list of options
+                torchrun --standalone --nproc_per_node "$GPUS" -m fip_bridge.cli train --data "$DATA" \
+                    --out "$next" --arch "$arch" --ablation "$ablation" --seed "$seed" --epochs 1 \
+                    --init "$ck" $opts --device "$DEVICE" $AMP $resume --quiet
+                ck=$next
+            done
+        fi
         for n in 1 4; do   # realistic (instantaneous) and smoothed sensors
             fip-bridge evaluate --checkpoint "$ck" --data "$DATA" --split test \
                 --acc-smoothing "$n" --json --quiet > "$OUT/eval-$row-s$seed-n$n.json"

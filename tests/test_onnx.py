@@ -96,7 +96,7 @@ def test_bench_server_reports_a_missing_module(monkeypatch, capsys):
     assert "server benchmark is not installed" in capsys.readouterr().err
 
 
-def test_int8_runner_is_quantized_and_close_to_float(exported):
+def test_int8_runner_is_quantized_and_close_to_float(exported, caplog):
     """``onnx-int8`` (the server's default) runs int8 matrix products: not bit-equal to the
     float graph, but close; its accuracy on real motion is checked in test_default_model."""
     from fip_bridge.model.bench import random_inputs
@@ -127,6 +127,9 @@ def test_int8_runner_is_quantized_and_close_to_float(exported):
     from fip_bridge.model.onnx_export import export, int8_shapes, quantize_int8
     buf = io.BytesIO()
     export(model, buf)
-    g = onnx.load_from_string(quantize_int8(buf.getvalue(), int8_shapes(prepare(model))))
+    import logging
+    with caplog.at_level(logging.INFO):   # the quantizer's chatter never reaches the log
+        g = onnx.load_from_string(quantize_int8(buf.getvalue(), int8_shapes(prepare(model))))
+    assert not [r for r in caplog.records if "onnxruntime" in r.pathname], caplog.records[:3]
     ops = [n.op_type for n in g.graph.node]
     assert ops.count("DynamicQuantizeLinear") == 6 and len(int8_shapes(prepare(model))) == 4

@@ -188,8 +188,14 @@ def quantize_int8(graph: bytes, shapes: set[tuple[int, ...]]) -> bytes:
     del model.graph.node[:]
     model.graph.node.extend(nodes)
     root = logging.getLogger()
-    hush = lambda rec: "pre-processing before quantization" not in rec.getMessage()
-    root.addFilter(hush)   # its advice is for image models; every server start would print it
+
+    def hush(rec: logging.LogRecord) -> bool:
+        """The quantizer logs to the root logger: its INFO lines (which products it skips)
+        and its pre-processing advice (for image models) would print at every server start."""
+        if "onnxruntime" in rec.pathname and rec.levelno < logging.WARNING:
+            return False
+        return "pre-processing before quantization" not in rec.getMessage()
+    root.addFilter(hush)
     try:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "int8.onnx"
