@@ -4,6 +4,7 @@ engine's per-stage profile covers every stage."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from fip_bridge.body import kinematics as K
@@ -89,7 +90,11 @@ def test_fused_frame_graph_gives_the_numpy_stages_poses():
         perf = [PerformerConfig(i, f"p{i}", dict(DEFAULT_MEASUREMENTS), default_sites(i)) for i in range(3)]
         return Engine(perf, stream, translation=True, calibrations=cals)
 
-    fused, plain = engine(FusedFrameRunner(model, int8=False)), engine(FastFIPStream(model, backend="onnxruntime"))
+    runner = FusedFrameRunner(model, int8=False)
+    z = np.zeros((3, 6, 3), np.float32)
+    with pytest.raises(RuntimeError, match="before reset"):   # a clear error, not a crash inside
+        runner.step_frame(z, z, z, z, z, z)
+    fused, plain = engine(runner), engine(FastFIPStream(model, backend="onnxruntime"))
     assert fused._fused and not plain._fused
     worst, frames = 0.0, 0
     for k in range(40):

@@ -88,22 +88,33 @@ def graph_inputs(stream: FastFIPStream, x: Tensor) -> dict[str, np.ndarray]:
     return {k: v.detach().float().contiguous().numpy() for k, v in zip(INPUTS, vals)}
 
 
-def export(model: FIP, path, opset: int = 17):
-    """Write the step graph of ``model`` (eval mode) to ``path`` (a file name or a binary
-    file object). Uses torch's TorchScript-based exporter, which needs no extra package."""
-    path = Path(path) if isinstance(path, (str, Path)) else path
-    stream = FastFIPStream(model, backend="torch")
-    b = 2
-    stream.reset(torch.tensor([[0.0, 1.7, 0.6, 0.8]] * b), torch.eye(3).expand(b, 15, 3, 3))
-    feeds = graph_inputs(stream, torch.zeros(b, 5, 12))
-    args = tuple(torch.from_numpy(feeds[k]) for k in INPUTS)
-    dyn = {k: {0: "batch"} for k in INPUTS + OUTPUTS}
+def example_inputs(model: FIP, w, batch: int = 2) -> dict[str, Tensor]:
+    """The step graph's inputs for ``batch`` performers just reset (zero states, a T-pose
+    context), to trace a graph with."""
+    ctx, _ = context(w, model, torch.tensor([[0.0, 1.7, 0.6, 0.8]] * batch),
+                     torch.eye(3).expand(batch, 15, 3, 3))
+    vals = [torch.zeros(batch, 5, 12), *pack_state(w, zero_state(w, batch), batch), pack_context(ctx)]
+    return dict(zip(INPUTS, vals))
+
+
+def trace(module: nn.Module, args: tuple, target, inputs, outputs, opset: int = 17) -> None:
+    """``module`` traced to ONNX at ``target`` (a file name or a binary file object), every
+    input and output with a dynamic batch axis. Uses torch's TorchScript-based exporter,
+    which needs no extra package."""
+    dyn = {k: {0: "batch"} for k in (*inputs, *outputs)}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # the TorchScript exporter's deprecation notice
-        target = str(path) if isinstance(path, Path) else path
-        torch.onnx.export(StepGraph(stream.w), args, target, input_names=list(INPUTS),
-                          output_names=list(OUTPUTS), dynamic_axes=dyn, opset_version=opset,
-                          dynamo=False, do_constant_folding=True)
+        torch.onnx.export(module, args, target, input_names=list(inputs), output_names=list(outputs),
+                          dynamic_axes=dyn, opset_version=opset, dynamo=False, do_constant_folding=True)
+
+
+def export(model: FIP, path, opset: int = 17):
+    """Write the step graph of ``model`` (eval mode) to ``path`` (a file name or a binary
+    file object)."""
+    path = Path(path) if isinstance(path, (str, Path)) else path
+    w = FastFIPStream(model, backend="torch").w   # (its checks: a FIP model in eval mode)
+    args = tuple(example_inputs(model, w).values())
+    trace(StepGraph(w), args, str(path) if isinstance(path, Path) else path, INPUTS, OUTPUTS, opset)
     return path
 
 
@@ -157,6 +168,8 @@ class OnnxFIPStream:
         """One ``session.run`` on the kept states and contexts plus ``feeds``: the new states
         are kept, every output is returned by name. Any graph with this state contract runs
         here (the server's fused frame graph too)."""
+        if self.feeds is None:
+            raise RuntimeError("OnnxFIPStream.run before reset")
         self.feeds.update(feeds)
         out = dict(zip(self._outputs, self.session.run(None, self.feeds)))
         for k in INPUTS[1:4]:

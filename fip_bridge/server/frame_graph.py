@@ -22,7 +22,6 @@ context (``model.onnx_export``). Outputs: ``local_quats``, ``global_quats (B, 24
 from __future__ import annotations
 
 import io
-import warnings
 
 import numpy as np
 import torch
@@ -32,11 +31,11 @@ from ..body import rotations as R
 from ..body.joints import PARENTS, WORLD_SOURCE
 from ..body.kinematics import bone_chains
 from ..imu.normalization import normalize_unchecked
-from ..model.fast import context, prepare, step_core, zero_state
+from ..model.fast import prepare, step_core
 from ..model.fip import FIP
 from ..model.onnx_export import INPUTS as STEP_INPUTS
-from ..model.onnx_export import (OnnxFIPStream, int8_shapes, pack_context, pack_state, quantize_int8,
-                                 unpack_context, unpack_state)
+from ..model.onnx_export import (OnnxFIPStream, example_inputs, int8_shapes, pack_state, quantize_int8,
+                                 trace, unpack_context, unpack_state)
 
 FRAME_INPUTS = ("ori_q", "acc", "world2body", "sensor2bone", "acc_offset", "offsets") + STEP_INPUTS[1:]
 FRAME_OUTPUTS = ("local_quats", "global_quats", "positions", "root_ori", "acc_world", "joint_positions",
@@ -84,20 +83,15 @@ class FrameGraph(nn.Module):
 
 def export_frame_graph(model: FIP, w, opset: int = 17) -> bytes:
     """The fused frame graph of ``model`` (eval mode) as ONNX bytes, batch axis dynamic."""
-    b = 2
-    ctx, _ = context(w, model, torch.tensor([[0.0, 1.7, 0.6, 0.8]] * b), torch.eye(3).expand(b, 15, 3, 3))
+    step = example_inputs(model, w)
+    b = step["x"].shape[0]
     q = torch.zeros(b, 6, 4)
     q[..., 0] = 1.0
     eye = torch.eye(3)
     args = (q, torch.zeros(b, 6, 3), eye.expand(b, 1, 3, 3).contiguous(), eye.expand(b, 6, 3, 3).contiguous(),
-            torch.zeros(b, 6, 3), torch.zeros(b, 24, 3), *pack_state(w, zero_state(w, b), b), pack_context(ctx))
-    dyn = {k: {0: "batch"} for k in FRAME_INPUTS + FRAME_OUTPUTS}
+            torch.zeros(b, 6, 3), torch.zeros(b, 24, 3), *(step[k] for k in STEP_INPUTS[1:]))
     buf = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")   # the TorchScript exporter's deprecation notice
-        torch.onnx.export(FrameGraph(w), args, buf, input_names=list(FRAME_INPUTS),
-                          output_names=list(FRAME_OUTPUTS), dynamic_axes=dyn, opset_version=opset,
-                          dynamo=False, do_constant_folding=True)
+    trace(FrameGraph(w), args, buf, FRAME_INPUTS, FRAME_OUTPUTS, opset)
     return buf.getvalue()
 
 
@@ -114,7 +108,6 @@ class FusedFrameRunner:
         graph = export_frame_graph(model, w)
         if int8:
             graph = quantize_int8(graph, int8_shapes(w))
-        self.runner = "onnx-int8" if int8 else "onnx"
         self._ort = OnnxFIPStream(model, graph, threads=threads, weights=w)
 
     def reset(self, measurements: Tensor, initial_pose: Tensor) -> dict[str, Tensor]:
