@@ -87,9 +87,9 @@ def config(**kw) -> ServerConfig:
     return ServerConfig(**kw)
 
 
-def offline_poses(recording: Path, cfg: ServerConfig, checkpoint: Path) -> list:
+def offline_poses(recording: Path, cfg: ServerConfig, checkpoint: Path, runner: str = "fast") -> list:
     """The engine rebuilt from the recording alone, fed its samples, commands and ticks."""
-    engine = offline_engine(recording, load_stream(str(checkpoint)))
+    engine = offline_engine(recording, load_stream(str(checkpoint), runner))
     assert [p.cfg.sites for p in engine.performers] == [p.sites for p in cfg.performers]
     return run_offline(recording, engine)
 

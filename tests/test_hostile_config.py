@@ -19,7 +19,8 @@ from fip_bridge.server.config import ConfigError, from_dict, load_config
 @pytest.mark.parametrize("line, key", [
     ("token = 123", "token"), ("host = 123", "host"), ("calibration_dir = 5", "calibration_dir"),
     ('stale_after = "x"', "stale_after"), ("stale_after = -1.0", "stale_after"),
-    ('translation = "yes"', "translation"), ("port = true", "port"), ("fps = true", "fps"),
+    ('translation = "yes"', "translation"), ("keep_warm = 1", "keep_warm"),
+    ("port = true", "port"), ("fps = true", "fps"),
     ("queue = true", "queue"), ("fps = nan", "fps"), ('token = "a b"', "token"),
     ('allow_origins = "https://x.example"', "allow_origins"),
     ('allow_origins = ["https://x.example/path"]', "allow_origins"),

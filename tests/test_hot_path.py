@@ -94,11 +94,14 @@ def test_fused_frame_graph_gives_the_numpy_stages_poses():
     z = np.zeros((3, 6, 3), np.float32)
     with pytest.raises(RuntimeError, match="before reset"):   # a clear error, not a crash inside
         runner.step_frame(z, z, z, z, z, z)
+    with pytest.raises(RuntimeError, match="before reset"):
+        runner.warm()
     fused, plain = engine(runner), engine(FastFIPStream(model, backend="onnxruntime"))
+    warmed = engine(FusedFrameRunner(model, int8=False))   # the server's keep_warm, every frame
     assert fused._fused and not plain._fused
     worst, frames = 0.0, 0
     for k in range(40):
-        for e in (fused, plain):
+        for e in (fused, plain, warmed):
             for pid in range(3):
                 if pid == 1 and k < 10:
                     continue  # performer 1 starts late: its row alone restarts
@@ -108,7 +111,11 @@ def test_fused_frame_graph_gives_the_numpy_stages_poses():
                 e.command(SetMeasurements(2, (1, 1.9, 0.7, 0.95)), k / 60)
             if k == 30:
                 e.rows.ori[0, 1] = np.nan   # past the sample checks: the graph must hold it off
-        a, b = fused.step(k / 60), plain.step(k / 60)
+        if k > 0:
+            warmed.stream.warm()
+        a, b, c = fused.step(k / 60), plain.step(k / 60), warmed.step(k / 60)
+        for pa, pc in zip(a, c):   # a warm-up run leaves no trace
+            assert np.array_equal(pa.local_quats, pc.local_quats) and pa.seq == pc.seq
         assert [p.performer for p in a] == [p.performer for p in b]
         for pa, pb in zip(a, b):
             assert pa.flags == pb.flags and pa.seq == pb.seq

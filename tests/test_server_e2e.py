@@ -27,12 +27,13 @@ def ckpt(tmp_path_factory):
     return make_checkpoint(tmp_path_factory.mktemp("model") / "random.pt")
 
 
-async def session(tmp_path, ckpt, inp: dict, send, expect_samples: int, **cfg_kw):
+async def session(tmp_path, ckpt, inp: dict, send, expect_samples: int, runner: str = "fast",
+                  **cfg_kw):
     """Start a server with one input, connect a client, ``send``, wait for the samples,
     stop; -> (client, recording path, config, server)."""
     cfg = config(inputs=[inp], **cfg_kw)
     rec = tmp_path / "live.fiprec"
-    server = Server(cfg, load_stream(str(ckpt)), recording=rec)
+    server = Server(cfg, load_stream(str(ckpt), runner), recording=rec)
     await server.start()
     try:
         async with WsClient(server.port) as client:
@@ -88,6 +89,30 @@ def test_udp_input_to_websocket_and_vmc(tmp_path, ckpt):
         addresses |= {m.address for m in OscBundle(data) if hasattr(m, "address")}
     vmc_rx.close()
     assert "/VMC/Ext/Bone/Pos" in addresses or "/VMC/Ext/Root/Pos" in addresses
+
+
+@pytest.mark.parametrize("keep_warm", [True, False])
+def test_keep_warm_runs_the_model_before_each_frame_and_changes_no_pose(tmp_path, ckpt, keep_warm):
+    """The server's default runner (the fused ONNX frame) with ``keep_warm``: one throwaway
+    model run before each frame (sensors at 60 Hz from a socket), and the frames still equal
+    the offline engine's, which never warms."""
+    async def send(server):
+        await until(lambda: "udp" in server.input_addrs)
+        with udp_socket() as s:
+            for k in range(N):
+                sensors = [(i, *motion(k, i), k * 16667) for i in range(6)]
+                s.sendto(fipudp.encode_packet(k, 0, sensors), server.input_addrs["udp"])
+                await asyncio.sleep(1 / 60)
+
+    client, rec, cfg, server = asyncio.run(session(
+        tmp_path, ckpt, {"type": "udp", "name": "udp", "port": 0}, send, N * 6, runner="onnx",
+        keep_warm=keep_warm))
+    frames = client.frames(0)
+    assert len(frames) >= N // 4
+    assert_frames_equal(frames, offline_poses(rec, cfg, ckpt, "onnx"))
+    warm = server.stats["warm_runs"]
+    # (loose: on a loaded machine a frame can come before its warm-up's timer fires)
+    assert (warm >= len(frames) // 2) if keep_warm else warm == 0, (warm, len(frames))
 
 
 def test_osc_input(tmp_path, ckpt):

@@ -51,6 +51,7 @@ MAX_CLIENTS = 64
 MAX_MESSAGE = proto.MAX_CLIENT_MESSAGE
 WS_PATH = "/ws"
 WRITE_LIMIT = 16 * 1024
+WARM_LEAD_S = 0.004   # keep_warm runs this long before a frame: the loop's timers wake up to ~1.5 ms late
 
 
 class Server(InputsOutputs):
@@ -73,11 +74,13 @@ class Server(InputsOutputs):
         self.stats = {"frames": 0, "steps": 0, "clients_total": 0, "refused": 0,
                       "bad_messages": 0, "input_errors": 0, "step_ms_max": 0.0,
                       "input_commands": 0, "bad_commands": 0, "refused_origin": 0,
-                      "rate_limited": 0, "stalled": 0, "busy_commands": 0}
+                      "rate_limited": 0, "stalled": 0, "busy_commands": 0, "warm_runs": 0}
         self.step_times: deque[float] = deque(maxlen=120)   # seconds per step, the last 2 s (status)
         self.latencies: deque[int] = deque(maxlen=120)
         self._encoder = FrameEncoder()
         self._send_open = False
+        self._keep_warm = cfg.keep_warm and hasattr(stream, "warm")
+        self._warmed: float | None = None   # the frame (``engine.next_t``) last warmed for
         self._profile_path = os.environ.get("FIP_BRIDGE_PROFILE") or None
         self._stop = asyncio.Event()
         self._kick = asyncio.Event()
@@ -184,11 +187,27 @@ class Server(InputsOutputs):
                 self._step(now)   # the deadline, with whatever is there
                 await asyncio.sleep(0)
                 continue
+            until = self.engine.wakeup(now)
+            warm_at = self._warm_at()
+            if warm_at is not None and now >= warm_at:
+                self._warmed = self.engine.next_t
+                self.engine.stream.warm()
+                self.stats["warm_runs"] += 1
+                continue
             self._kick.clear()
             try:
-                await asyncio.wait_for(self._kick.wait(), max(0.0, self.engine.wakeup(now) - now))
+                await asyncio.wait_for(self._kick.wait(), max(0.0, min(until, warm_at or until) - now))
             except asyncio.TimeoutError:
                 pass
+
+    def _warm_at(self) -> float | None:
+        """When to run the model once, idle, before the next frame (``keep_warm``: a frame
+        that finds the weights in the cache is ~0.35 ms faster, ``FusedFrameRunner.warm``):
+        ``WARM_LEAD_S`` before the frame the pacer expects, once per frame."""
+        t = self.engine.next_t
+        if not self._keep_warm or t is None or t == self._warmed:
+            return None
+        return t - WARM_LEAD_S
 
     def _step(self, now: float, arrived: float | None = None) -> None:
         """One frame: step, encode, queue, outputs. ``arrived``: when the sample that made it

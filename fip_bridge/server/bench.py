@@ -50,6 +50,9 @@ def add_arguments(p) -> None:
     p.add_argument("--stalled-client", action="store_true",
                    help="also measure each row with a second client that never reads (tiny "
                    "receive window, positions subscribed): how far it moves the first's p99")
+    p.add_argument("--keep-warm-ab", type=int, default=0, metavar="ROUNDS",
+                   help="also measure the first --performers count ROUNDS times each with the "
+                   "server's keep_warm on and off, alternating: what it buys on this machine")
     p.add_argument("--json", action="store_true")
 
 
@@ -74,8 +77,9 @@ def _checkpoint(arg: str, tmp: Path) -> tuple[str, str]:
         return str(path), "random weights (the default model is not installed)"
 
 
-def _config(n: int, ws_port: int, udp_port: int, path: Path) -> None:
-    lines = ["[server]", 'host = "127.0.0.1"', f"port = {ws_port}", 'calibration_dir = ""', "",
+def _config(n: int, ws_port: int, udp_port: int, path: Path, keep_warm: bool = True) -> None:
+    lines = ["[server]", 'host = "127.0.0.1"', f"port = {ws_port}", 'calibration_dir = ""',
+             f"keep_warm = {str(keep_warm).lower()}", "",
              "[[input]]", 'type = "udp"', 'name = "udp"', f"port = {udp_port}", ""]
     for i in range(n):
         lines += ["[[performer]]", f"id = {i}", f'name = "bench {i}"', ""]
@@ -102,12 +106,12 @@ def _stalled_client(port: int) -> socket.socket:
 
 
 async def _measure(n: int, ckpt: str, seconds: float, threads: int, tmp: Path,
-                   runner: str = "auto", stalled: bool = False) -> dict:
+                   runner: str = "auto", stalled: bool = False, keep_warm: bool = True) -> dict:
     from websockets.asyncio.client import connect
     import msgpack
     ws_port, udp_port = _free_port(), _free_port(socket.SOCK_DGRAM)
     cfg = tmp / f"bench{n}.toml"
-    _config(n, ws_port, udp_port, cfg)
+    _config(n, ws_port, udp_port, cfg, keep_warm)
     profile = tmp / f"profile{n}.npz"
     env = dict(os.environ, FIP_BRIDGE_PROFILE=str(profile))
     proc = subprocess.Popen([sys.executable, "-m", "fip_bridge.cli", "serve", "--config", str(cfg),
@@ -254,6 +258,7 @@ def run(args) -> int:
                     print(f"{row['performers']:4d} performers, one client never reading: "
                           f"{_row(r)[18:]}; p99 moved by {d['e2e_p99_delta_ms']} ms (e2e), "
                           f"{d['server_p99_delta_ms']} ms (server)", flush=True)
+        ab = _keep_warm_ab(args, ckpt, tmp) if args.keep_warm_ab > 0 else None
         sustained, tried = 0, []
         n = 16
         while n <= args.max_performers:
@@ -268,7 +273,7 @@ def run(args) -> int:
             sustained = n
             n += 16
     out = {"machine": machine, "model": model, "threads": args.threads, "runner": args.runner,
-           "latency": table, "stalled_client": stalls,
+           "latency": table, "stalled_client": stalls, "keep_warm_ab": ab,
            "capacity": tried, "max_performers_at_60hz": sustained,
            "targets": {"server_ms_median_1_performer": 1.0, "server_ms_p99_1_performer": 2.0,
                        "e2e_minus_server_ms_1_performer": 0.3, "server_ms_p99_32_performers": 6.0,
@@ -281,6 +286,24 @@ def run(args) -> int:
               f"model: {model}; runner {args.runner}; torch threads {args.threads}")
         print(f"most performers sustained at 60 Hz: {sustained} (searched in steps of 16)")
     return 0
+
+
+def _keep_warm_ab(args, ckpt: str, tmp: Path) -> dict:
+    """keep_warm on and off, alternating (the machine drifts more than one change moves the
+    median): each run's server median, and the ratio of their medians."""
+    n, runs, model = args.performers[0], {"on": [], "off": []}, {"on": [], "off": []}
+    for _ in range(args.keep_warm_ab):
+        for key in runs:
+            r = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner,
+                                     keep_warm=key == "on"))
+            runs[key].append(r["server_ms_median"])
+            model[key].append((r.get("stages") or {}).get("model", {}).get("median_ms"))
+            if not args.json:
+                print(f"keep_warm {key:3s}: {_row(r)}", flush=True)
+    on, off = float(np.median(runs["on"])), float(np.median(runs["off"]))
+    return {"performers": n, "server_ms_median_on": runs["on"], "server_ms_median_off": runs["off"],
+            "model_ms_median_on": model["on"], "model_ms_median_off": model["off"],
+            "ratio_on_to_off": round(on / off, 3)}
 
 
 def _delta(a: dict, b: dict, key: str):

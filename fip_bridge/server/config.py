@@ -112,6 +112,7 @@ class ServerConfig:
     calibration_dir: str = DEFAULT_CALIBRATION_DIR
     queue: int = 120                      # per-client send queue, messages
     stale_after: float = 0.1              # a site silent this long marks frames degraded
+    keep_warm: bool = True                # a throwaway model run just before each frame (app.py)
     allow_origins: list[str] = field(default_factory=list)   # e.g. "https://show.example"
     performers: list[PerformerConfig] = field(default_factory=list)
     inputs: list[dict] = field(default_factory=list)
@@ -179,6 +180,7 @@ def check_server(cfg: ServerConfig, where: str = "[server].") -> ServerConfig:
          "token", "a string of at most 256 printable characters, no spaces")
     need(_number(cfg.fps, 1, 240), "fps", "a number 1..240")
     need(isinstance(cfg.translation, bool), "translation", "true or false")
+    need(isinstance(cfg.keep_warm, bool), "keep_warm", "true or false")
     need(isinstance(cfg.calibration_dir, str), "calibration_dir", "a path string ('' for none)")
     need(isinstance(cfg.queue, int) and not isinstance(cfg.queue, bool)
          and 2 <= cfg.queue <= 10_000, "queue", "an integer 2..10000")
@@ -213,7 +215,7 @@ def from_dict(data: dict) -> ServerConfig:
     if not isinstance(srv, dict):
         raise ConfigError("[server]: expected a table")
     known = {"host", "port", "token", "fps", "translation", "calibration_dir", "queue",
-             "stale_after", "allow_origins"}
+             "stale_after", "allow_origins", "keep_warm"}
     extra = set(srv) - known
     if extra:
         raise ConfigError(f"[server]: unknown keys {sorted(extra)}")

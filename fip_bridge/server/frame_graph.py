@@ -111,10 +111,29 @@ class FusedFrameRunner:
         self._ort = OnnxFIPStream(model, graph, threads=threads, weights=w)
 
     def reset(self, measurements: Tensor, initial_pose: Tensor) -> dict[str, Tensor]:
-        return self._ort.reset(measurements, initial_pose)
+        out = self._ort.reset(measurements, initial_pose)
+        # ``warm``'s inputs: one performer at rest, with row 0's context and zero states
+        eye = np.eye(3, dtype=np.float32)
+        self._scratch = {k: v[:1].copy() for k, v in self._ort.feeds.items()}
+        self._scratch.update(ori_q=np.tile(np.float32([1, 0, 0, 0]), (1, 6, 1)),
+                             acc=np.zeros((1, 6, 3), np.float32), world2body=eye[None, None].copy(),
+                             sensor2bone=np.tile(eye, (1, 6, 1, 1)),
+                             acc_offset=np.zeros((1, 6, 3), np.float32),
+                             offsets=np.zeros((1, 24, 3), np.float32))
+        return out
 
     def reset_rows(self, idx, measurements: Tensor, initial_pose: Tensor) -> None:
         self._ort.reset_rows(idx, measurements, initial_pose)
+
+    def warm(self) -> None:
+        """One throwaway run of the graph for one performer, to bring its weights back into
+        the cache just before a frame is due (the server's ``keep_warm``). After the 16 ms
+        between frames they are gone: one performer's frame took 0.85 ms, 0.36 ms back to
+        back and 0.50 ms 0.5-2 ms after a warm run (README, "Measured"). Nothing is kept, so no
+        pose or state changes."""
+        if self._ort.feeds is None:
+            raise RuntimeError("FusedFrameRunner.warm before reset")
+        self._ort.session.run(None, self._scratch)
 
     def step_frame(self, ori_q, acc, world2body, sensor2bone, acc_offset, offsets) -> dict[str, np.ndarray]:
         """One frame for every performer (float32 arrays, shapes in the module docstring)."""
