@@ -150,16 +150,35 @@ def test_family_weights_set_the_draw_shares(built):
     assert data.family_shares() == {"a": 0.8, "b": 0.2}
 
 
+def test_windows_carry_the_root_sensor_for_the_peer(built):
+    """The TransPose peer's root sensor in a window is the stored sensors' (acceleration in
+    the root frame, rotation in the world), and speed augmentation scales its acceleration
+    as it scales FIP's (x speed^2)."""
+    from fip_bridge.body.rotations import quat_to_matrix
+    from fip_bridge.imu.normalization import root_sensor
+    data = WindowData(built, "train", family_weights={})
+    seq = next(iter_sequences(built, "train"))
+    want = root_sensor(quat_to_matrix(torch.as_tensor(seq["imu_ori"])), torch.as_tensor(seq["imu_acc"]))
+    w = data.windows(torch.tensor([0]), torch.tensor([3]), 10)
+    assert w["root"].shape == (1, 10, 12) and torch.allclose(w["root"][0], want[3:13], atol=1e-6)
+    fast = data.windows(torch.tensor([0]), torch.tensor([0]), 5, torch.tensor([2.0], dtype=torch.float64))
+    assert torch.allclose(fast["root"][0, :, 3:], want[0:10:2, 3:], atol=1e-6)
+    assert torch.allclose(fast["root"][0, :, :3], 4 * want[0:10:2, :3], atol=1e-5)
+    assert torch.allclose(fast["x"][0, :, :, :3], 4 * data.x[0:10:2, :, :3], atol=1e-5)
+
+
 def test_realistic_sensors_differ_from_the_smoothed_ones(built):
     from fip_bridge.train.dataset import resynthesize
     seq = next(iter_sequences(built, "train"))
-    n1, n4 = resynthesize(seq, 1), resynthesize(seq, 4)
-    assert n1.shape == n4.shape == seq["imu_norm"].shape
+    r1, r4 = resynthesize(seq, 1), resynthesize(seq, 4)
+    assert all(r1[k].shape == seq[k].shape for k in ("imu_ori", "imu_acc", "imu_norm"))
+    n1, n4 = r1["imu_norm"], r4["imu_norm"]
     assert np.isfinite(n1).all()
     acc1, acc4 = n1[..., :3], n4[..., :3]
     assert np.abs(acc1 - acc4).max() > 1e-3          # accelerations differ...
     assert np.allclose(n1[..., 3:], n4[..., 3:])      # ...orientations do not
-    assert np.array_equal(resynthesize(seq, 1), n1)   # seeded
+    assert np.abs(r1["imu_acc"] - r4["imu_acc"]).max() > 1e-3   # the raw ones too
+    assert np.array_equal(resynthesize(seq, 1)["imu_norm"], n1)  # seeded
 
 
 @pytest.mark.skipif(not (MOCAP / "cmu-asfamc.tar.xz").is_file(), reason="open corpus missing")

@@ -127,3 +127,33 @@ def test_fused_frame_graph_gives_the_numpy_stages_poses():
     assert frames == 3 * 40 - 10 and worst < 1e-5, worst
     s = StageTimes.summary(fused.profile.ms[:fused.profile.frames])
     assert s["model"]["median_ms"] > 0 and s["normalisation"]["median_ms"] == 0
+
+
+@pytest.mark.parametrize("reads_root", [True, False])
+def test_engine_feeds_the_peer_the_root_sensor(reads_root):
+    """The TransPose peer reads the root sensor's world rotation, so turning the performer
+    (every sensor yawed alike) changes its pose; FIP's root-relative input, and the old peer
+    without the root sensor, do not see the turn."""
+    from fip_bridge.model import make_stream
+    from fip_bridge.model.transpose import TransPose
+    torch.manual_seed(0)
+    peer = TransPose(root_sensor=reads_root).eval()
+    yaw = R.axis_angle_to_quat(torch.tensor([0.0, 1.2, 0.0], dtype=torch.float64))
+
+    def run(turn: bool):
+        perf = [PerformerConfig(0, "p0", dict(DEFAULT_MEASUREMENTS), default_sites(0))]
+        e = Engine(perf, make_stream(peer))
+        for k in range(12):
+            samples = []
+            for i in range(6):
+                q, a = motion(k, i)
+                if turn:
+                    q = tuple(R.quat_mul(yaw, torch.tensor(q, dtype=torch.float64)).tolist())
+                    a = tuple(R.quat_rotate(yaw, torch.tensor(a, dtype=torch.float64)).tolist())
+                samples.append(SensorSample("udp", f"0:{SITES[i]}", q, a, k / 60))
+            e.ingest(samples, k / 60)
+            (pose,) = e.step(k / 60)
+        return pose.local_quats[1:]   # below the pelvis: what the turn must not move for FIP
+
+    moved = np.abs(run(True) - run(False)).max()
+    assert (moved > 1e-3) if reads_root else (moved < 1e-4), moved

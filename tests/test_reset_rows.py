@@ -40,11 +40,18 @@ def _runner(name):
 def test_restarted_row_equals_a_fresh_stream(name):
     make = _runner(name)
     x, meas, pose = random_inputs(3, 30, seed=4)
+    root = torch.randn(30, 3, 12, generator=torch.Generator().manual_seed(5))
+
+    def step(stream, t, rows=slice(None)):   # the peer reads the root sensor too
+        if getattr(stream, "wants_root", False):
+            return stream.step(x[t, rows], root[t, rows])
+        return stream.step(x[t, rows])
+
     many = make()
     many.reset(meas, pose)
     with torch.inference_mode():
         for t in range(12):
-            many.step(x[t])
+            step(many, t)
     # performer 1 restarts with another body and pose; 0 and 2 run on
     meas2 = meas.clone()
     meas2[1] = torch.tensor([1.0, 1.62, 0.55, 0.78])
@@ -52,17 +59,17 @@ def test_restarted_row_equals_a_fresh_stream(name):
     rows = []
     with torch.inference_mode():
         for t in range(12, 30):
-            rows.append({k: v.clone() for k, v in many.step(x[t]).items()})
+            rows.append({k: v.clone() for k, v in step(many, t).items()})
     alone = make() if name != "onnx" else FastFIPStream(_fip(), backend="onnxruntime")
     alone.reset(meas2[1:2], pose[2:3])
     ref = make() if name != "onnx" else FastFIPStream(_fip(), backend="onnxruntime")
     ref.reset(meas, pose)
     with torch.inference_mode():
         for t in range(12):
-            ref.step(x[t])
+            step(ref, t)
         for t, got in zip(range(12, 30), rows):
-            a = alone.step(x[t, 1:2])
-            r = ref.step(x[t])
+            a = step(alone, t, slice(1, 2))
+            r = step(ref, t)
             for k in a:
                 assert torch.allclose(got[k][1:2], a[k], atol=1e-4), (k, t)
                 # untouched rows: what they would have been without the restart (the peer

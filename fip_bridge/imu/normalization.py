@@ -61,6 +61,16 @@ def normalize_unchecked(ori: Tensor, acc: Tensor, acc_scale: float = ACC_SCALE) 
     return NormalizedImu(x=x, root_ori=root)
 
 
+def root_sensor(ori: Tensor, acc: Tensor, acc_scale: float = ACC_SCALE) -> Tensor:
+    """The root sensor as TransPose feeds it (the peer, ``model/transpose.py``): ``ori (...,
+    6, 3, 3)``, ``acc (..., 6, 3)`` (global) -> ``(..., 12)``: its acceleration in its own
+    frame, ``R_root^T a_root / acc_scale``, then its global rotation flattened row-major.
+    FIP needs neither (its input is root-relative); TransPose's input carries both."""
+    root = ori[..., ROOT_SENSOR, :, :]
+    a = (root.transpose(-1, -2) @ acc[..., ROOT_SENSOR, :, None])[..., 0] / acc_scale
+    return torch.cat((a, root.flatten(-2)), dim=-1)
+
+
 def normalize_np(ori: np.ndarray, acc: np.ndarray, acc_scale: float = ACC_SCALE):
     """:func:`normalize` on numpy arrays for the server's per-frame path, no checks (its
     inputs are already checked sample by sample): ``ori (..., 6, 3, 3)``, ``acc (..., 6, 3)``

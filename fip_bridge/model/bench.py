@@ -66,12 +66,14 @@ def time_steps(stream, batch: int, frames: int, warmup: int, seed: int) -> tuple
     """Wall and thread-CPU times (ms) of ``frames`` calls of ``stream.step`` after
     ``warmup`` untimed ones, from a fresh ``reset``."""
     x, meas, pose = random_inputs(batch, frames + warmup, seed)
+    # the peer also reads the root sensor (its acceleration, then a rotation: any values time alike)
+    extra = (x[:, :, 0],) if getattr(stream, "wants_root", False) else ()
     wall, cpu = [], []
     with torch.inference_mode():
         stream.reset(meas, pose)
         for t in range(frames + warmup):
             c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
-            stream.step(x[t])
+            stream.step(x[t], *(e[t] for e in extra))
             t1, c1 = time.perf_counter_ns(), time.thread_time_ns()
             if t >= warmup:
                 wall.append((t1 - t0) * 1e-6)

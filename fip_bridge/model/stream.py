@@ -131,6 +131,8 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[FIP, dict, di
     model_config = dict(blob["model_config"])
     if blob.get("arch", "fip") == "fip":  # written before the fusion switch existed: summed
         model_config.setdefault("shape_fusion", "add")
+    if blob.get("arch") == "transpose":  # written before the peer read the root sensor
+        model_config.setdefault("root_sensor", False)
     model = cls(**model_config)
     model.load_state_dict(blob["state_dict"])
     model.eval()

@@ -12,10 +12,13 @@ last) plus the previous stage's output::
     Pose-S3  joints + imu         -> 15 rotations, 6D   (hidden 128)
 
 Differences from the original, all to share FIP's data and metrics: joints are FIP's 19
-``POSITION_JOINTS`` (TransPose uses 23), leaves follow ``LEAF_JOINTS``; our ``x`` holds only
-the five non-root sensors, so the root's slot is the constant zero acceleration / identity
-rotation of a sensor in its own frame. Body measurements and the initial pose are ignored
-(TransPose has neither). Its translation branch is not part of the pose comparison.
+``POSITION_JOINTS`` (TransPose uses 23), leaves follow ``LEAF_JOINTS``. The root's slot holds
+what TransPose feeds there, the root sensor's acceleration in its own frame and its global
+rotation (``root``, from ``imu.normalization.root_sensor``: FIP's ``x`` holds only the five
+root-relative sensors); checkpoints from before that (``root_sensor = False``) see the
+constant zero acceleration / identity rotation instead. Body measurements and the initial
+pose are ignored (TransPose has neither). Its translation branch is not part of the pose
+comparison.
 
 Training adds Gaussian noise to the intermediate positions fed to the next stage (the
 paper trains each stage on noisy inputs so it tolerates the previous stage's errors);
@@ -54,12 +57,14 @@ class BiRNN(nn.Module):
         return self.out(z)
 
 
-def imu_vector(x: Tensor) -> Tensor:
-    """``x (B, T, 5, 12)`` -> TransPose's 72-value input, the root sensor appended as zero
-    acceleration and identity rotation (it is the frame everything is expressed in)."""
-    root_acc = x.new_zeros(x.shape[:-2] + (3,))
-    root_rot = torch.eye(3, dtype=x.dtype, device=x.device).flatten().expand(x.shape[:-2] + (9,))
-    return torch.cat((x[..., :3].flatten(-2), root_acc, x[..., 3:].flatten(-2), root_rot), -1)
+def imu_vector(x: Tensor, root: Tensor | None = None) -> Tensor:
+    """``x (..., 5, 12)`` and ``root (..., 12)`` -> TransPose's 72-value input, the root
+    sensor last; ``root`` None: zero acceleration and identity rotation (a sensor in its own
+    frame, what the peer saw before it read the root sensor)."""
+    if root is None:
+        root = torch.cat((x.new_zeros(x.shape[:-2] + (3,)),
+                          torch.eye(3, dtype=x.dtype, device=x.device).flatten().expand(x.shape[:-2] + (9,))), -1)
+    return torch.cat((x[..., :3].flatten(-2), root[..., :3], x[..., 3:].flatten(-2), root[..., 3:]), -1)
 
 
 class TransPose(nn.Module):
@@ -67,12 +72,13 @@ class TransPose(nn.Module):
 
     def __init__(self, hidden: tuple[int, int, int] | list[int] = (256, 64, 128),
                  dropout: float = 0.2, past: int = 20, future: int = 5,
-                 leaf_noise: float = 0.04, joint_noise: float = 0.025):
+                 leaf_noise: float = 0.04, joint_noise: float = 0.025, root_sensor: bool = True):
         super().__init__()
         h1, h2, h3 = (int(h) for h in hidden)
         self.config = {"hidden": [h1, h2, h3], "dropout": float(dropout), "past": int(past),
                        "future": int(future), "leaf_noise": float(leaf_noise),
-                       "joint_noise": float(joint_noise)}
+                       "joint_noise": float(joint_noise), "root_sensor": bool(root_sensor)}
+        self.wants_root = bool(root_sensor)   # callers pass ``root`` (train, evaluate, engine)
         n_leaf, n_joint = 3 * len(LEAF_JOINTS), 3 * len(POSITION_JOINTS)
         self.pose_s1 = BiRNN(N_IMU, n_leaf, h1, dropout)
         self.pose_s2 = BiRNN(n_leaf + N_IMU, n_joint, h2, dropout)
@@ -82,13 +88,17 @@ class TransPose(nn.Module):
         return p + torch.randn_like(p) * std if self.training and std > 0 else p
 
     def forward(self, x: Tensor, measurements: Tensor | None = None,
-                initial_pose: Tensor | None = None) -> dict[str, Tensor]:
-        """``x (B, T, 5, 12)`` -> ``leaf_positions (B, T, 5, 3)``, ``joint_positions
-        (B, T, 19, 3)``, ``global_rotations (B, T, 15, 3, 3)``, ``local_rotations
-        (B, T, 24, 3, 3)``, root frame. ``measurements`` and ``initial_pose`` are unused."""
+                initial_pose: Tensor | None = None, root: Tensor | None = None) -> dict[str, Tensor]:
+        """``x (B, T, 5, 12)``, ``root (B, T, 12)`` -> ``leaf_positions (B, T, 5, 3)``,
+        ``joint_positions (B, T, 19, 3)``, ``global_rotations (B, T, 15, 3, 3)``,
+        ``local_rotations (B, T, 24, 3, 3)``, root frame. ``measurements`` and
+        ``initial_pose`` are unused."""
         if x.dim() != 4 or x.shape[-2:] != (5, 12):
             raise ValueError(f"expected x (B, T, 5, 12), got {tuple(x.shape)}")
-        imu = imu_vector(x)
+        if self.wants_root and (root is None or root.shape != x.shape[:2] + (12,)):
+            raise ValueError(f"this peer reads the root sensor: expected root {tuple(x.shape[:2]) + (12,)}, "
+                             f"got {None if root is None else tuple(root.shape)}")
+        imu = imu_vector(x, root if self.wants_root else None)
         leaves = self.pose_s1(imu)
         joints = self.pose_s2(torch.cat((self._noisy(leaves, self.config["leaf_noise"]), imu), -1))
         r6 = self.pose_s3(torch.cat((self._noisy(joints, self.config["joint_noise"]), imu), -1))
@@ -112,8 +122,9 @@ class TransPoseStream:
 
     def __init__(self, model: TransPose):
         self.model = model
+        self.wants_root = model.wants_root
         self.past, self.delay = model.config["past"], model.config["future"]
-        self.window: Tensor | None = None   # (B, n, 5, 12), the latest n frames
+        self.window: Tensor | None = None   # (B, n, 5 * 12 + 12), the latest n frames and roots
         self.count: Tensor | None = None    # (B,) frames each row has seen since its reset
         self.batch: int | None = None
 
@@ -130,12 +141,19 @@ class TransPoseStream:
         self.count[torch.as_tensor(idx, dtype=torch.long)] = 0
 
     @torch.no_grad()
-    def step(self, x: Tensor) -> dict[str, Tensor]:
+    def step(self, x: Tensor, root: Tensor | None = None) -> dict[str, Tensor]:
+        """``x (B, 5, 12)``, ``root (B, 12)`` (the root sensor, for a peer that reads it)."""
         if self.batch is None:
             raise RuntimeError("TransPoseStream.step before reset")
         if x.shape != (self.batch, 5, 12):
             raise ValueError(f"expected x ({self.batch}, 5, 12), got {tuple(x.shape)}")
-        frame = x[:, None]
+        if root is None:
+            if self.wants_root:
+                raise ValueError("this peer reads the root sensor: step(x, root (B, 12))")
+            root = x.new_zeros(self.batch, 12)
+        elif root.shape != (self.batch, 12):
+            raise ValueError(f"expected root ({self.batch}, 12), got {tuple(root.shape)}")
+        frame = torch.cat((x.flatten(-2), root), -1)[:, None]
         size = self.past + 1 + self.delay
         self.window = frame if self.window is None else torch.cat((self.window[:, 1 - size:], frame), 1)
         self.count += 1
@@ -146,7 +164,8 @@ class TransPoseStream:
         for length in n.unique().tolist():
             rows = (n == length).nonzero()[:, 0]
             whole = len(rows) == self.batch
-            res = self.model(self.window[:, -length:] if whole else self.window[rows, -length:])
+            win = self.window[:, -length:] if whole else self.window[rows, -length:]
+            res = self.model(win[..., :60].unflatten(-1, (5, 12)), root=win[..., 60:])
             target = max(self.count[rows[0]].item() - 1 - self.delay, 0)
             at = target - (self.count[rows[0]].item() - length)
             for k, v in res.items():

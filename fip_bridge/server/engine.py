@@ -40,7 +40,7 @@ from ..body.joints import NUM_JOINTS, WORLD_SOURCE
 from ..body.joints import SENSOR_SITES as _SITES
 from ..body.kinematics import joint_positions_np, rest_offsets
 from ..body.shapes import default_table
-from ..imu.normalization import normalize_np
+from ..imu.normalization import normalize_np, root_sensor
 from ..motion.translation import GaitTranslator
 from ..outputs import pose as P
 from ..outputs.pose import PerformerInfo, PerformerPose
@@ -255,7 +255,12 @@ class Engine:
                 x[bad], root_ori[bad] = 0.0, np.eye(3, dtype=np.float32)
             prof.mark("normalisation")
             self._restart_rows()
-            out = self.stream.step(torch.from_numpy(x))
+            args = (torch.from_numpy(x),)
+            if getattr(self.stream, "wants_root", False):  # the TransPose peer: the root sensor too
+                root_imu = root_sensor(torch.from_numpy(ori), torch.from_numpy(acc))
+                root_imu[torch.from_numpy(bad)] = 0.0
+                args += (root_imu,)
+            out = self.stream.step(*args)
             prof.mark("model")
             joints = out["joint_positions"].numpy() if self.translation else None
             root = self._translate(joints, acc, root_ori)

@@ -82,14 +82,16 @@ def sensor_inputs(glob: torch.Tensor, pos: torch.Tensor, n: int, corruption: Cor
     return ori, acc, normalize(ori, acc)
 
 
-def resynthesize(seq: dict, n: int, seed: int = 0) -> np.ndarray:
-    """A stored sequence's normalised IMU input made anew from its poses with stencil ``n``
-    and the seeded corruption model (e.g. instantaneous acceleration for a realistic test)."""
+def resynthesize(seq: dict, n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """A stored sequence's sensors made anew from its poses with stencil ``n`` and the seeded
+    corruption model (e.g. instantaneous acceleration for a realistic test): its
+    ``imu_ori``, ``imu_acc`` and ``imu_norm``, as the builder stores them."""
     glob = R.quat_to_matrix(torch.as_tensor(np.asarray(seq["global_rot"], dtype=np.float32)))
     pos = torch.as_tensor(np.asarray(seq["joint_pos"], dtype=np.float32))
     g = torch.Generator().manual_seed(_seed(seed, seq["seq_corpus"], seq["seq_clip"],
                                             int(seq["seq_body"]), "resynth"))  # same errors for every n
-    return sensor_inputs(glob, pos, n, CorruptionConfig(), g)[2].x.numpy()
+    ori, acc, norm = sensor_inputs(glob, pos, n, CorruptionConfig(), g)
+    return {"imu_ori": _quat(ori), "imu_acc": acc.numpy(), "imu_norm": norm.x.numpy()}
 
 
 class ClipProcessor:

@@ -25,7 +25,7 @@ import torch
 from ..body import rotations as R
 from ..body.shapes import BodyTable
 from ..body.smpl import SmplModel, safe_pickle_load
-from ..imu.normalization import normalize
+from ..imu.normalization import normalize, root_sensor
 from .sequence import EvalSequence
 
 DIP_SENSORS: tuple[int, ...] = (7, 8, 11, 12, 0, 2)  # -> FIP's sensor order (pelvis last)
@@ -97,7 +97,9 @@ def load_dip(path: str | Path, smpl: SmplModel | None = None, table: BodyTable |
                                                   - meas[1:].numpy()).sum(-1).argmin()), 0])
     meas[0] = float(sex)
     ori_t = R.orthonormalize(torch.from_numpy(ori)).float()  # DIP's matrices are not exactly orthonormal
-    x = normalize(ori_t, torch.from_numpy(acc).float()).x
+    acc_t = torch.from_numpy(acc).float()
+    x = normalize(ori_t, acc_t).x
     return EvalSequence(name=f"{path.parent.name}/{path.stem}", corpus="dip-imu", imu_norm=x,
                         gt_local=R.axis_angle_to_matrix(torch.from_numpy(pose)).float(),
-                        rest_joints=rest, measurements=meas.float(), body=-1)
+                        rest_joints=rest, measurements=meas.float(), body=-1,
+                        imu_root=root_sensor(ori_t, acc_t))

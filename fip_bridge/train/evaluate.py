@@ -25,6 +25,7 @@ import torch
 
 from ..body import rotations as R
 from ..body.shapes import BodyTable
+from ..imu.normalization import root_sensor
 from ..model.runners import make_runner
 from ..model.stream import load_checkpoint, resolve_checkpoint
 from .metrics import METRICS, UNITS, Accumulator, frame_errors
@@ -48,7 +49,8 @@ def from_record(seq: dict) -> EvalSequence:
         gt_local=_mat(seq["local_rot"]),
         rest_joints=torch.as_tensor(np.asarray(seq["rest_joints"], dtype=np.float32)),
         measurements=torch.as_tensor(np.asarray(seq["measurements"], dtype=np.float32)),
-        body=int(seq["seq_body"]))
+        body=int(seq["seq_body"]),
+        imu_root=root_sensor(_mat(seq["imu_ori"]), torch.as_tensor(np.asarray(seq["imu_acc"], dtype=np.float32))))
 
 
 def dataset_sequences(folder, split: str = "test", limit: int | None = None,
@@ -69,7 +71,7 @@ def dataset_sequences(folder, split: str = "test", limit: int | None = None,
             return
         count += 1
         if acc_smoothing is not None:
-            seq["imu_norm"] = resynthesize(seq, acc_smoothing, seed)
+            seq.update(resynthesize(seq, acc_smoothing, seed))
         yield from_record(seq)
 
 
@@ -176,9 +178,13 @@ def run_model(model, seqs: list[EvalSequence], average_shape: bool = False,
         group = [seqs[i] for i in batch]
         steps, n = len(group[0]), len(group)
         x = torch.empty(n, steps, 5, 12)
+        root = torch.zeros(n, steps, 12) if getattr(stream, "wants_root", False) else None
         for b, s in enumerate(group):
             x[b, :len(s)] = s.imu_norm
             x[b, len(s):] = s.imu_norm[-1]
+            if root is not None:
+                root[b, :len(s)] = s.imu_root
+                root[b, len(s):] = s.imu_root[-1]
         meas = torch.stack([s.measurements for s in group]).float()
         if avg is not None:
             meas = torch.stack([avg[int(m[0].round())] for m in meas])
@@ -188,7 +194,8 @@ def run_model(model, seqs: list[EvalSequence], average_shape: bool = False,
         local = torch.empty(n, steps, 24, 3, 3)
         glob = torch.empty(n, steps, 15, 3, 3)
         for k in range(steps + delay):
-            out = stream.step(x[:, min(k, steps - 1)].contiguous())
+            at = min(k, steps - 1)
+            out = stream.step(x[:, at].contiguous()) if root is None else stream.step(x[:, at], root[:, at])
             t = k - delay
             if t >= 0:
                 local[:, t], glob[:, t] = out["local_rotations"], out["global_rotations"]

@@ -21,6 +21,8 @@ class EvalSequence:
     rest_joints: torch.Tensor    # (24, 3) the performer's T-pose
     measurements: torch.Tensor   # (4,) sex, height, arm, leg
     body: int = -1               # body-table row (for the Mesh metric), -1: none
+    imu_root: torch.Tensor | None = None  # (T, 12) the root sensor for the TransPose peer
+                                          # (``imu.normalization.root_sensor``)
 
     def __len__(self) -> int:
         return int(self.imu_norm.shape[0])

@@ -97,13 +97,22 @@ def losses(out: dict[str, Tensor], batch: dict[str, Tensor], position_weight: fl
     return terms
 
 
+def forward(model, batch: dict[str, Tensor], wants_root: bool | None = None) -> dict[str, Tensor]:
+    """The model on a batch of windows; the root sensor only for a model that reads it (the
+    TransPose peer). ``wants_root``: for a wrapper (DDP) that hides the model's attribute."""
+    if wants_root is None:
+        wants_root = getattr(model, "wants_root", False)
+    extra = {"root": batch["root"]} if wants_root else {}
+    return model(batch["x"], batch["measurements"], batch["initial_pose"], **extra)
+
+
 @torch.no_grad()
 def validate(model, val: dict[str, Tensor], position_weight: float) -> dict[str, float]:
     """Validation losses plus two readable numbers: joint position error (cm) and the mean
     angle error of the 15 rotations (deg), on fixed windows."""
     was = model.training
     model.eval()
-    out = model(val["x"], val["measurements"], val["initial_pose"])
+    out = forward(model, val)
     model.train(was)
     res = {f"val_{k}": float(v) for k, v in losses(out, val, position_weight).items()}
     mask = val.get("mask")
@@ -235,7 +244,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         batch = {k: v.to(device, non_blocking=True)
                  for k, v in train_set.sample(cfg.batch, cfg.window, gen, speeds).items()}
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp):
-            out_b = ddp(batch["x"], batch["measurements"], batch["initial_pose"])
+            out_b = forward(ddp, batch, wants_root=getattr(model, "wants_root", False))
         terms = losses({k: v.float() for k, v in out_b.items()}, batch, cfg.position_weight)
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()

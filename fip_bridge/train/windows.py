@@ -20,6 +20,7 @@ from torch import Tensor
 
 from ..body import rotations as R
 from ..body.joints import POSITION_JOINTS, REGRESSED_JOINTS
+from ..imu.normalization import root_sensor
 from .dataset import family
 from .shards import iter_sequences
 
@@ -47,7 +48,7 @@ class WindowData:
 
     def __init__(self, folder: str | Path, split: str, max_sequences: int | None = None,
                  family_weights: dict[str, float] | None = None):
-        x, pos, rot, meas, skel, starts, lens, fams = [], [], [], [], [], [], [], []
+        x, root, pos, rot, meas, skel, starts, lens, fams = [], [], [], [], [], [], [], [], []
         offset = 0
         for k, seq in enumerate(iter_sequences(folder, split)):
             if max_sequences is not None and k >= max_sequences:
@@ -57,6 +58,8 @@ class WindowData:
             p = torch.as_tensor(seq["joint_pos"])
             p = (root_t[:, None] @ (p - p[:, :1])[..., None])[..., 0]
             x.append(torch.as_tensor(seq["imu_norm"]))
+            root.append(root_sensor(R.quat_to_matrix(torch.as_tensor(seq["imu_ori"])),
+                                    torch.as_tensor(seq["imu_acc"])))
             pos.append(p[:, list(POSITION_JOINTS)])
             rot.append((root_t[:, None] @ g[:, list(REGRESSED_JOINTS)]).flatten(-2))
             meas.append(torch.as_tensor(seq["measurements"]))
@@ -68,6 +71,7 @@ class WindowData:
         if not lens:
             raise ValueError(f"{folder}: the {split!r} split is empty")
         self.x = torch.cat(x).float()                 # (F, 5, 12)
+        self.root = torch.cat(root).float()           # (F, 12) the root sensor (the peer's)
         self.pos = torch.cat(pos).float()             # (F, 19, 3)
         self.rot = torch.cat(rot).float()             # (F, 15, 9)
         self.meas = torch.stack(meas).float()         # (S, 4)
@@ -122,10 +126,10 @@ class WindowData:
             t = off[:, None] + torch.arange(window)
             mask = t <= last
             idx = self.starts[seq][:, None] + torch.minimum(t, last)
-            x, pos, rot = self.x[idx], self.pos[idx], self.rot[idx]
+            x, root, pos, rot = self.x[idx], self.root[idx], self.pos[idx], self.rot[idx]
         else:
-            x, pos, rot, mask = self._time_warped(seq, off, window, speed, last)
-        return {"x": x, "pos": pos, "rot": rot, "mask": mask,
+            x, root, pos, rot, mask = self._time_warped(seq, off, window, speed, last)
+        return {"x": x, "root": root, "pos": pos, "rot": rot, "mask": mask,
                 "measurements": self.meas[seq], "skeleton": self.skel[seq],
                 "initial_pose": rot[:, 0].unflatten(-1, (3, 3))}
 
@@ -143,9 +147,10 @@ class WindowData:
         w = (t - i0).float()
         base = self.starts[seq][:, None]
         lerp = lambda a: torch.lerp(a[base + i0], a[base + i1], w.view(*w.shape, *[1] * (a.dim() - 1)))
-        x = lerp(self.x)
+        x, root = lerp(self.x), lerp(self.root)
         x[..., :3] *= (speed.float() ** 2).view(-1, 1, 1, 1)
-        return x, lerp(self.pos), lerp(self.rot), mask
+        root[..., :3] *= (speed.float() ** 2).view(-1, 1, 1)
+        return x, root, lerp(self.pos), lerp(self.rot), mask
 
     def fixed_windows(self, n: int, window: int, seed: int) -> dict[str, Tensor]:
         """The same ``n`` windows every time (validation)."""
