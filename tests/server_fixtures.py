@@ -17,7 +17,7 @@ from websockets.asyncio.client import connect
 from fip_bridge.model import FIP, save_checkpoint
 from fip_bridge.outputs import protocol as proto
 from fip_bridge.server.app import Server
-from fip_bridge.server.app import load_stream as _load_stream
+from fip_bridge.server.frame_graph import load_stream as _load_stream
 from fip_bridge.server.config import ServerConfig
 from fip_bridge.server.offline import offline_engine, run_offline
 from live_fixtures import Socat, needs_socat, until

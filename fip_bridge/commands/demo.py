@@ -52,7 +52,8 @@ def _run(args) -> int:
     import logging
     import torch
     from ..outputs.protocol import Calibrate
-    from ..server.app import load_stream, run_server
+    from ..server.app import run_server
+    from ..server.frame_graph import load_stream
     from .serve import print_endpoints
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)  # not a line per connection

@@ -47,7 +47,7 @@ def add_serve_arguments(p) -> None:
 def server_setup(args):
     """-> (config, stream): the config file with the flags on top, and the model."""
     import torch
-    from ..server.app import load_stream
+    from ..server.frame_graph import load_stream
     from ..server.config import apply_overrides, load_config
     torch.set_num_threads(max(1, args.threads))
     cfg = apply_overrides(load_config(args.config), args)

@@ -37,7 +37,7 @@ from websockets.exceptions import ConnectionClosed
 
 from ..outputs import protocol as proto
 from ..outputs.frame_codec import FrameEncoder, finish
-from ..sensors.calibration import Calibration
+from .calibration_files import CalibrationFiles
 from .clients import (BYTE_RATE, COMMAND_RATE, MSG_RATE, SERVER_COMMAND_BURST,
                       SERVER_COMMAND_RATE, STALL_S, Budget, Client, RateLog, origin_allowed,
                       route_pythonosc_logs, viewer_response)
@@ -61,10 +61,10 @@ class Server(InputsOutputs):
     def __init__(self, cfg: ServerConfig, stream, recording: str | Path | None = None,
                  clock=time.monotonic, calibration_dir: str | Path | None = None):
         self.cfg, self.clock = cfg, clock
-        cal_dir = calibration_dir if calibration_dir is not None else cfg.calibration_dir
-        self.cal_dir = Path(cal_dir).expanduser() if cal_dir else None
+        self.calibrations = CalibrationFiles(calibration_dir if calibration_dir is not None
+                                             else cfg.calibration_dir)
         self.engine = Engine(cfg.performers, stream, cfg.fps, cfg.stale_after, cfg.translation,
-                             self._load_calibrations())
+                             self.calibrations.load(p.id for p in cfg.performers))
         self.clients: set[Client] = set()
         self.recording_path = recording
         self.recorder = None
@@ -91,35 +91,6 @@ class Server(InputsOutputs):
         self._bad_seen: dict[str, int] = {}
         self.port: int | None = None
         self.on_frame_sent = None     # bench hook: called on the loop after a frame is written
-
-    # -- calibration files -----------------------------------------------------------------
-
-    def _cal_path(self, pid: int) -> Path | None:
-        return None if self.cal_dir is None else self.cal_dir / f"performer-{pid}.json"
-
-    def _load_calibrations(self) -> dict[int, Calibration]:
-        out = {}
-        for p in self.cfg.performers:
-            path = self._cal_path(p.id)
-            if path is not None and path.is_file():
-                try:
-                    out[p.id] = Calibration.load(path)  # bounded, validated
-                    log.info("performer %d: calibration loaded from %s", p.id, path)
-                except (OSError, ValueError) as e:
-                    log.warning("performer %d: ignoring %s: %s", p.id, path, e)
-        return out
-
-    def _save_calibration(self, pid: int, cal: Calibration) -> None:
-        path = self._cal_path(pid)
-        if path is None:
-            return
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".tmp")
-            tmp.write_text(cal.to_json())
-            tmp.replace(path)  # atomic: a crash never leaves half a file
-        except OSError as e:
-            log.warning("performer %d: could not save calibration to %s: %s", pid, path, e)
 
     # -- life cycle ------------------------------------------------------------------------
 
@@ -272,7 +243,7 @@ class Server(InputsOutputs):
                     self._broadcast(proto.encode_calibration(pid, str(state), remaining, message))
                     self._say_calibration(pid, str(state), remaining, message)  # the terminal too
                 case Calibrated(performer=pid, calibration=cal):
-                    self._save_calibration(pid, cal)
+                    self.calibrations.save(pid, cal)
                     self._broadcast_performers()
                 case PerformersChanged():
                     self._broadcast_performers()
@@ -438,17 +409,3 @@ async def run_server(cfg: ServerConfig, stream, seconds: float | None = None,
     finally:
         await server.stop()
     return server
-
-
-def load_stream(checkpoint: str = "default", runner: str = "auto", threads: int = 1):
-    """A checkpoint path, or ``"default"`` (the shipped model) -> the engine's runner
-    (``model.runners``: auto, onnx-int8, onnx, fast, eager); a FIP model on an ONNX runner
-    runs the whole frame as one graph (``frame_graph.FusedFrameRunner``)."""
-    from ..model import FIP, load_checkpoint, resolve_checkpoint
-    from ..model.runners import make_runner, resolve_runner
-    name = resolve_runner(runner)   # a bad name fails before the checkpoint loads
-    model, _, _ = load_checkpoint(resolve_checkpoint(checkpoint))
-    if isinstance(model, FIP) and name in ("onnx", "onnx-int8"):
-        from .frame_graph import FusedFrameRunner
-        return FusedFrameRunner(model.eval(), int8=name == "onnx-int8", threads=threads)
-    return make_runner(model.eval(), runner, threads)

@@ -19,7 +19,7 @@ With a runner that has ``step_frame`` (``frame_graph.FusedFrameRunner``, what th
 and ``onnx-int8`` runners are in the server) calibration, normalisation, the model and FK
 are one graph call from the raw samples to the quaternions: those stages' times are then
 inside "model", and only translation (it needs the model's joints) and adding the root run
-around it.
+around it. The other runners get the same maths in numpy (``frame_numpy``).
 
 No sockets or threads; every call takes ``now`` (seconds, the server's monotonic clock), and
 the same calls with the same arguments give the same poses bit for bit, which is what lets
@@ -35,12 +35,10 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from ..body import rotations as R
-from ..body.joints import NUM_JOINTS, WORLD_SOURCE
+from ..body.joints import NUM_JOINTS
 from ..body.joints import SENSOR_SITES as _SITES
 from ..body.kinematics import joint_positions_np, rest_offsets
 from ..body.shapes import default_table
-from ..imu.normalization import normalize_np, root_sensor
 from ..motion.translation import GaitTranslator
 from ..outputs import pose as P
 from ..outputs.pose import PerformerInfo, PerformerPose
@@ -48,13 +46,11 @@ from ..outputs.protocol import Calibrate, SetMeasurements, SiteStatus, YawReset
 from ..sensors.assembly import FrameAssembler, SiteRows
 from ..sensors.calibration import Calibration, CalibrationState, Calibrator, calibration_pose
 from .config import PerformerConfig, check_measurements
+from . import frame_numpy as F
 from .events import Calibrated, CalibrationProgress, EngineEvent, PerformersChanged
 from .pacing import Pacer
 from .profile import StageTimes
 
-
-
-_SRC = np.array(WORLD_SOURCE)
 
 
 class EngineError(Exception):
@@ -247,26 +243,19 @@ class Engine:
             lq, gq, pos = out["local_quats"], out["global_quats"], out["positions"] + root[:, None]
             good = out["good"] & np.isfinite(root).all(-1)
         else:
-            ori, acc = self._calibrated(ori_q, acc)
+            self._calibration_terms()
+            ori, acc = F.calibrated(ori_q, acc, self._w, self._wt, self._s, self._o)
             prof.mark("calibration")
-            x, root_ori = normalize_np(ori, acc)
-            bad = ~np.isfinite(x).all(axis=(1, 2))
-            if bad.any():  # cannot happen from checked samples; never let NaN into the LSTM state
-                x[bad], root_ori[bad] = 0.0, np.eye(3, dtype=np.float32)
+            args, root_ori = F.model_inputs(ori, acc, getattr(self.stream, "wants_root", False))
             prof.mark("normalisation")
             self._restart_rows()
-            args = (torch.from_numpy(x),)
-            if getattr(self.stream, "wants_root", False):  # the TransPose peer: the root sensor too
-                root_imu = root_sensor(torch.from_numpy(ori), torch.from_numpy(acc))
-                root_imu[torch.from_numpy(bad)] = 0.0
-                args += (root_imu,)
             out = self.stream.step(*args)
             prof.mark("model")
             joints = out["joint_positions"].numpy() if self.translation else None
             root = self._translate(joints, acc, root_ori)
             prof.mark("translation")
-            lq, gq, pos, good = self._kinematics(root_ori, out["global_rotations"].numpy(),
-                                                 out["local_rotations"].numpy(), root)
+            lq, gq, pos, good = F.kinematics(root_ori, out["global_rotations"].numpy(),
+                                             out["local_rotations"].numpy(), root, self.offsets)
         prof.mark("fk")
         poses = self._poses(now, lq, gq, pos, good, state)
         prof.mark("poses")
@@ -317,11 +306,6 @@ class Engine:
             self._s = np.stack([c.sensor2bone.numpy() for c in cals]).astype(np.float32)
             self._o = np.stack([c.acc_offset.numpy() for c in cals]).astype(np.float32)
 
-    def _calibrated(self, ori_q: np.ndarray, acc: np.ndarray):
-        """``Calibration.apply`` for all performers at once, numpy (the unfused runners)."""
-        self._calibration_terms()
-        return self._w @ R.quat_to_matrix_np(ori_q) @ self._s, acc @ self._wt - self._o
-
     def _restart_rows(self) -> None:
         """Restart the model rows of performers that start, calibrate or change body."""
         rows = [p for p in self.performers if p.needs_reset]
@@ -350,20 +334,6 @@ class Engine:
                     i = p.index
                     root[i] = p.translator.step(joints[i], root_ori[i], acc[i, 2:4])
         return root
-
-    def _kinematics(self, root_ori, glob, local, root):
-        """World rotations (``R_root G``, unestimated joints turning with their parent),
-        positions down the chains, quaternions of both, and which rows are usable."""
-        world = root_ori[:, None] @ glob[:, _SRC]
-        world[:, 0] = root_ori
-        pos = joint_positions_np(world, self.offsets, root)
-        local = local.copy()
-        local[:, 0] = root_ori
-        quats = R.matrix_to_quat_np(np.stack((local, world)))
-        # one check for the whole batch: finite positions, unit quaternions (NaN fails it)
-        good = (np.abs((quats * quats).sum(-1) - 1.0) < 1e-3).all(axis=(0, 2))
-        good &= np.isfinite(pos).all(axis=(1, 2))
-        return quats[0], quats[1], pos, good
 
     def _poses(self, now, lq, gq, pos, good, state) -> list[PerformerPose]:
         degraded, t_last = state

@@ -139,3 +139,16 @@ class FusedFrameRunner:
         """One frame for every performer (float32 arrays, shapes in the module docstring)."""
         return self._ort.run({"ori_q": ori_q, "acc": acc, "world2body": world2body,
                               "sensor2bone": sensor2bone, "acc_offset": acc_offset, "offsets": offsets})
+
+
+def load_stream(checkpoint: str = "default", runner: str = "auto", threads: int = 1):
+    """A checkpoint path, or ``"default"`` (the shipped model) -> the engine's runner
+    (``model.runners``: auto, onnx-int8, onnx, fast, eager); a FIP model on an ONNX runner
+    runs the whole frame as one graph (``FusedFrameRunner``)."""
+    from ..model import load_checkpoint, resolve_checkpoint
+    from ..model.runners import make_runner, resolve_runner
+    name = resolve_runner(runner)   # a bad name fails before the checkpoint loads
+    model, _, _ = load_checkpoint(resolve_checkpoint(checkpoint))
+    if isinstance(model, FIP) and name in ("onnx", "onnx-int8"):
+        return FusedFrameRunner(model.eval(), int8=name == "onnx-int8", threads=threads)
+    return make_runner(model.eval(), runner, threads)

@@ -227,7 +227,7 @@ class InputsOutputs:
         if last.get(pid) == (state, message):
             return
         last[pid] = (state, message)
-        where = self._cal_path(pid) if hasattr(self, "_cal_path") else None
+        where = self.calibrations.path(pid) if hasattr(self, "calibrations") else None
         if state == "countdown":
             log.info("performer %d: calibration: get into the T-pose (or N-pose); hold still "
                      "from %.1f s from now", pid, remaining)
