@@ -12,14 +12,14 @@
 # one-epoch fine-tunes the default went through (FINETUNES below, model card "Training"),
 # each starting from the previous stage's weights; the last stage is the row's checkpoint.
 # Environment: DEVICE (default cuda), ROWS (default "none no-shape mlp-ik no-shared-integral
-# add-shape transpose"), GPUS (default: all visible), MOCAP (default ../shared/mocap),
+# no-skeleton-supervision add-shape transpose"), GPUS (default: all visible), MOCAP (default ../shared/mocap),
 # FINETUNE=0 to stop after stage 1.
 set -euo pipefail
 OUT=${1:?usage: train_gpu.sh OUT [SEEDS] [EPOCHS]}
 SEEDS=${2:-"0 1"}
 EPOCHS=${3:-12}
 DEVICE=${DEVICE:-cuda}
-ROWS=${ROWS:-"none no-shape mlp-ik no-shared-integral add-shape transpose"}
+ROWS=${ROWS:-"none no-shape mlp-ik no-shared-integral no-skeleton-supervision add-shape transpose"}
 MOCAP=${MOCAP:-../shared/mocap}
 FINETUNE=${FINETUNE:-1}
 W1200="--speed-range 0.8 1.25 --window 1200 --batch 6"
@@ -28,6 +28,7 @@ FINETUNES=(   # name, then its options (with --epochs 1 --init <the previous sta
     "w1200 --lr 3e-4 $W1200"
     "cmu8 --lr 3e-4 $W1200 --family-weights cmu=0.8,bandai=0.1,reactidle=0.1"
     "cmu8b --lr 2e-4 $W1200 --family-weights cmu=0.8,bandai=0.1,reactidle=0.1"
+    "cmu8c --lr 1.5e-4 $W1200 --family-weights cmu=0.8,bandai=0.1,reactidle=0.1"
 )
 mkdir -p "$OUT"
 DATA=${DATA:-$OUT/dataset}

@@ -146,3 +146,21 @@ def test_compare_scores_models_on_the_same_sequences(dataset, tmp_path):
     for r in out["rows"]:
         assert 0 < r["Ang"] < 180 and r["Pos"] > 0 and r["step_ms_median"] > 0
     assert out["markdown"].count("\n") == len(out["rows"]) + 1
+
+
+def test_no_skeleton_supervision_trains_without_the_skeleton_loss(dataset, tmp_path):
+    """Paper Table 3's "no skeleton supervision": the full model, the skeleton term left out
+    of the loss it trains on (still reported, so the card can show what it costs)."""
+    torch.manual_seed(0)
+    model = FIP()
+    batch = WindowData(dataset, "train").sample(2, 30, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        out = model(batch["x"], batch["measurements"], batch["initial_pose"])
+    full, ablated = losses(out, batch, 10.0), losses(out, batch, 10.0, drop=("skeleton",))
+    assert float(full["skeleton"]) > 0 and torch.equal(full["skeleton"], ablated["skeleton"])
+    assert torch.allclose(full["total"] - ablated["total"], 10.0 * full["skeleton"])
+    p = tmp_path / "noskel.pt"
+    train(dataset, p, TrainConfig(ablation="no-skeleton-supervision", epochs=1, **TINY),
+          progress=False, stop_after=1)
+    _, _, extra = load_checkpoint(p)
+    assert extra["training"]["ablation"] == "no-skeleton-supervision"

@@ -29,7 +29,9 @@ def _label(extra: dict, path: str) -> str:
         name = "TransPose-style (online, 5 future frames)"
     else:
         name = {"none": "FIP (full)", "no-shape": "no shape input", "mlp-ik": "MLP IK solver",
-                "no-shared-integral": "no shared integral regressor"}.get(t.get("ablation"),
+                "no-shared-integral": "no shared integral regressor",
+                "no-skeleton-supervision": "no skeleton supervision",
+                "add-shape": "shape embedding added, not concatenated"}.get(t.get("ablation"),
                                                                           Path(path).stem)
     return f"{name}, {t['epochs_done']:g} ep" if "epochs_done" in t else name
 

@@ -39,7 +39,9 @@ ABLATIONS = {  # name -> FIP constructor arguments (paper, Table 3)
     "none": {}, "no-shape": {"use_shape": False}, "mlp-ik": {"ik": "mlp"},
     "no-shared-integral": {"shared_integral": False},
     "add-shape": {"shape_fusion": "add"},   # the measurement embedding summed, not concatenated
+    "no-skeleton-supervision": {},          # the full model, trained without the skeleton loss
 }
+UNSUPERVISED = {"no-skeleton-supervision": ("skeleton",)}  # ablation -> loss terms left out
 
 
 @dataclass
@@ -79,9 +81,11 @@ def _frames_mean(err: Tensor, mask: Tensor | None) -> Tensor:
     return (per_frame * m).sum() / m.sum().clamp(min=1)
 
 
-def losses(out: dict[str, Tensor], batch: dict[str, Tensor], position_weight: float) -> dict[str, Tensor]:
+def losses(out: dict[str, Tensor], batch: dict[str, Tensor], position_weight: float,
+           drop: tuple[str, ...] = ()) -> dict[str, Tensor]:
     """Mean squared errors of every supervised output the model has, over a window's real
-    frames; ``total`` weights positions (metres) against rotation-matrix entries."""
+    frames; ``total`` weights positions (metres) against rotation-matrix entries and leaves
+    out the terms in ``drop`` (an ablation's, ``UNSUPERVISED``: still reported)."""
     pos, mask = batch["pos"], batch.get("mask")
     terms = {
         "joints": _frames_mean((out["joint_positions"] - pos).pow(2), mask),
@@ -93,7 +97,7 @@ def losses(out: dict[str, Tensor], batch: dict[str, Tensor], position_weight: fl
     if "initial_leaves" in out:
         terms["initial_leaves"] = (out["initial_leaves"] - pos[:, 0, _LEAF_ROWS]).pow(2).mean()
     terms["total"] = terms["rotations"] + position_weight * sum(
-        v for k, v in terms.items() if k != "rotations")
+        v for k, v in terms.items() if k != "rotations" and k not in drop)
     return terms
 
 
@@ -245,7 +249,8 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
                  for k, v in train_set.sample(cfg.batch, cfg.window, gen, speeds).items()}
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp):
             out_b = forward(ddp, batch, wants_root=getattr(model, "wants_root", False))
-        terms = losses({k: v.float() for k, v in out_b.items()}, batch, cfg.position_weight)
+        terms = losses({k: v.float() for k, v in out_b.items()}, batch, cfg.position_weight,
+                       UNSUPERVISED.get(cfg.ablation, ()))
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip_grad)
