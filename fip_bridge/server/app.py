@@ -52,6 +52,10 @@ MAX_MESSAGE = proto.MAX_CLIENT_MESSAGE
 WS_PATH = "/ws"
 WRITE_LIMIT = 16 * 1024
 WARM_LEAD_S = 0.004   # keep_warm runs this long before a frame: the loop's timers wake up to ~1.5 ms late
+# keep_warm pays for one or two performers only: a one-row frame reads each weight once, so a
+# cold cache costs it most (server median -29% at 1, -4% at 2); at 8 and 32 the batch's own
+# work hides the misses (no gain, and a spare run that can delay a frame: README, "Measured")
+WARM_MAX_PERFORMERS = 2
 
 
 class Server(InputsOutputs):
@@ -79,7 +83,8 @@ class Server(InputsOutputs):
         self.latencies: deque[int] = deque(maxlen=120)
         self._encoder = FrameEncoder()
         self._send_open = False
-        self._keep_warm = cfg.keep_warm and hasattr(stream, "warm")
+        self._keep_warm = (cfg.keep_warm and hasattr(stream, "warm")
+                           and len(cfg.performers) <= WARM_MAX_PERFORMERS)
         self._warmed: float | None = None   # the frame (``engine.next_t``) last warmed for
         self._profile_path = os.environ.get("FIP_BRIDGE_PROFILE") or None
         self._stop = asyncio.Event()

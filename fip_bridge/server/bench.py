@@ -291,17 +291,20 @@ def run(args) -> int:
 def _keep_warm_ab(args, ckpt: str, tmp: Path) -> dict:
     """keep_warm on and off, alternating (the machine drifts more than one change moves the
     median): each run's server median, and the ratio of their medians."""
-    n, runs, model = args.performers[0], {"on": [], "off": []}, {"on": [], "off": []}
+    n = args.performers[0]
+    runs, p99, model = ({"on": [], "off": []} for _ in range(3))
     for _ in range(args.keep_warm_ab):
         for key in runs:
             r = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner,
                                      keep_warm=key == "on"))
             runs[key].append(r["server_ms_median"])
+            p99[key].append(r["server_ms_p99"])
             model[key].append((r.get("stages") or {}).get("model", {}).get("median_ms"))
             if not args.json:
                 print(f"keep_warm {key:3s}: {_row(r)}", flush=True)
     on, off = float(np.median(runs["on"])), float(np.median(runs["off"]))
     return {"performers": n, "server_ms_median_on": runs["on"], "server_ms_median_off": runs["off"],
+            "server_ms_p99_on": p99["on"], "server_ms_p99_off": p99["off"],
             "model_ms_median_on": model["on"], "model_ms_median_off": model["off"],
             "ratio_on_to_off": round(on / off, 3)}
 

@@ -112,7 +112,7 @@ class ServerConfig:
     calibration_dir: str = DEFAULT_CALIBRATION_DIR
     queue: int = 120                      # per-client send queue, messages
     stale_after: float = 0.1              # a site silent this long marks frames degraded
-    keep_warm: bool = True                # a throwaway model run just before each frame (app.py)
+    keep_warm: bool = True                # 1-2 performers: a throwaway model run before each frame (app.py)
     allow_origins: list[str] = field(default_factory=list)   # e.g. "https://show.example"
     performers: list[PerformerConfig] = field(default_factory=list)
     inputs: list[dict] = field(default_factory=list)
