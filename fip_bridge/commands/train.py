@@ -27,7 +27,8 @@ def register(sub) -> None:
                    help="window draw shares per corpus family, e.g. 'cmu=0.5,bandai=0.35' (the "
                    "rest by frames; '' draws by frames only; default %(default)s)")
     p.add_argument("--device", default=d.device, help="cpu or cuda (default %(default)s)")
-    p.add_argument("--amp", action="store_true", help="bfloat16 autocast (for CUDA)")
+    p.add_argument("--amp", action="store_true", help="bfloat16 autocast: on CUDA, and on CPUs with AMX / AVX-512 "
+                   "bf16 (2.3x faster steps on the project's Xeon, same accuracy: model card)")
     p.add_argument("--speed-range", type=float, nargs=2, metavar=("LO", "HI"),
                    default=d.speed_range, help="playback-speed augmentation: each window at a "
                    "log-uniform speed in [LO, HI], e.g. 0.8 1.25 (default off)")
@@ -42,7 +43,13 @@ def register(sub) -> None:
 
 
 def _run(args) -> int:
+    import sys
+    import torch
     from ..train.train import TrainConfig, train
+    amx = getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+    if args.device == "cpu" and not args.amp and not args.quiet and amx():
+        print("train: this CPU has AMX: --amp (bfloat16) trains ~2x faster at the same accuracy",
+              file=sys.stderr)
     cfg = TrainConfig(arch=args.arch, ablation=args.ablation, epochs=args.epochs,
                       batch=args.batch, window=args.window, lr=args.lr, seed=args.seed,
                       max_minutes=args.max_minutes, threads=args.threads,

@@ -64,7 +64,7 @@ class TrainConfig:
     # window draw shares per corpus family (the rest by frames): see train/windows.py
     family_weights: str = "cmu=0.4,bandai=0.5,reactidle=0.1"
     device: str = "cpu"          # "cuda" on a GPU machine (under torchrun: one GPU per rank)
-    amp: bool = False            # bfloat16 autocast (CUDA; on this CPU it is slower)
+    amp: bool = False            # bfloat16 autocast: CUDA, or a CPU with AMX (2.3x here, same accuracy)
     # playback-speed augmentation: each window at a log-uniform speed in [lo, hi] (0 0: off)
     speed_range: tuple[float, float] = (0.0, 0.0)
     init: str = ""               # start from this checkpoint's weights (a fine-tune), not random
