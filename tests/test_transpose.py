@@ -103,20 +103,22 @@ def test_training_noise_only_in_train_mode():
 
 
 def test_stream_equals_window_forward(model):
+    """Step k runs the network over frames k-25..k, the frames before 0 being copies of
+    frame 0 (the original's padding), and reports the window's frame 20, i.e. frame k-5."""
     x, m, pose = random_inputs(2, 34, seed=2, batch_first=True)
     r = roots(2, 34)
     stream = make_stream(model)
     assert stream.delay == 5
     stream.reset(m, pose)
+    pad = lambda a: torch.cat((a[:, :1].expand(-1, 25, *a.shape[2:]), a), 1)   # 25 copies before
+    xp, rp = pad(x), pad(r)
     for k in range(x.shape[1]):
         got = stream.step(x[:, k], r[:, k])
-        start = max(0, k - 25)                    # 20 past + current + 5 future frames
-        target = max(k - 5, 0)
         with torch.no_grad():
-            ref = model(x[:, start:k + 1], root=r[:, start:k + 1])
+            ref = model(xp[:, k:k + 26], root=rp[:, k:k + 26])
         for key, value in got.items():
             assert value.shape == ref[key][:, 0].shape
-            assert (value - ref[key][:, target - start]).abs().max() < 1e-5, (k, key)
+            assert (value - ref[key][:, 20]).abs().max() < 1e-5, (k, key)
 
 
 def test_stream_delay_semantics(model):
@@ -190,4 +192,5 @@ def test_a_checkpoint_from_before_the_root_sensor_loads_and_runs_without_it(tmp_
     s = make_stream(loaded)
     s.reset(m, pose)
     with torch.no_grad():
-        assert torch.equal(s.step(x[:, 0])["joint_positions"], loaded(x[:, :1])["joint_positions"][:, 0])
+        want = loaded(x[:, :1].expand(-1, 26, -1, -1))["joint_positions"][:, 20]  # padded window
+        assert torch.allclose(s.step(x[:, 0])["joint_positions"], want, atol=1e-6)

@@ -26,7 +26,8 @@ paper trains each stage on noisy inputs so it tolerates the previous stage's err
 
 Online, TransPose re-runs the biLSTMs every frame over a window of ``past`` frames, the
 current one and ``future`` frames, and reports the window's frame ``past``: the output lags
-the input by ``future`` frames (``TransPoseStream.delay``).
+the input by ``future`` frames (``TransPoseStream.delay``). Until a window has seen that many
+frames, the first one fills it, as the original's online mode pads.
 """
 
 from __future__ import annotations
@@ -113,32 +114,33 @@ class TransPose(nn.Module):
 
 class TransPoseStream:
     """TransPose's online mode with FIPStream's interface: ``reset`` then ``step(x (B, 5,
-    12))``. Each step appends the frame to a window of at most ``past + 1 + future`` frames
-    and re-runs the whole network over it; the output of step ``k`` is the pose of input
-    frame ``k - future`` (of frame 0 for the first ``future`` steps), seen with up to
-    ``past`` frames before it and ``future`` after it. ``reset_rows`` restarts some rows:
-    each row counts its own frames and sees only those (rows of the same window length run
-    as one batch, so after a restart the peer costs one more network call for ~26 frames)."""
+    12), root (B, 12))``. Each step slides a window of ``past + 1 + future`` frames by one and
+    re-runs the whole network over it; the output of step ``k`` is the window's frame
+    ``past``, i.e. input frame ``k - future``. As the original's online mode does, a row's
+    first frame fills its whole window (so the first ``future`` steps report frame 0, seen
+    with copies of itself around it). ``reset_rows`` restarts some rows: their next frame
+    fills their window anew; every row always runs in the one batch."""
 
     def __init__(self, model: TransPose):
         self.model = model
         self.wants_root = model.wants_root
         self.past, self.delay = model.config["past"], model.config["future"]
-        self.window: Tensor | None = None   # (B, n, 5 * 12 + 12), the latest n frames and roots
-        self.count: Tensor | None = None    # (B,) frames each row has seen since its reset
+        self.size = self.past + 1 + self.delay
+        self.window: Tensor | None = None   # (B, size, 5 * 12 + 12): frames and roots
+        self.fresh: Tensor | None = None    # (B,) rows whose next frame fills their window
         self.batch: int | None = None
 
     @torch.no_grad()
     def reset(self, measurements: Tensor, initial_pose: Tensor) -> dict[str, Tensor]:
         """Forget every performer's frames; TransPose has no per-performer context."""
         self.batch, self.window = int(measurements.shape[0]), None
-        self.count = torch.zeros(self.batch, dtype=torch.long)
+        self.fresh = torch.ones(self.batch, dtype=torch.bool)
         return {}
 
     def reset_rows(self, idx, measurements: Tensor, initial_pose: Tensor) -> None:
         if self.batch is None:
             raise RuntimeError("TransPoseStream.reset_rows before reset")
-        self.count[torch.as_tensor(idx, dtype=torch.long)] = 0
+        self.fresh[torch.as_tensor(idx, dtype=torch.long)] = True
 
     @torch.no_grad()
     def step(self, x: Tensor, root: Tensor | None = None) -> dict[str, Tensor]:
@@ -154,23 +156,13 @@ class TransPoseStream:
         elif root.shape != (self.batch, 12):
             raise ValueError(f"expected root ({self.batch}, 12), got {tuple(root.shape)}")
         frame = torch.cat((x.flatten(-2), root), -1)[:, None]
-        size = self.past + 1 + self.delay
-        self.window = frame if self.window is None else torch.cat((self.window[:, 1 - size:], frame), 1)
-        self.count += 1
-        # a row's window: its newest n frames; its reported frame: `delay` before the newest,
-        # or its first frame while too young
-        n = self.count.clamp(max=self.window.shape[1])
-        out: dict[str, Tensor] = {}
-        for length in n.unique().tolist():
-            rows = (n == length).nonzero()[:, 0]
-            whole = len(rows) == self.batch
-            win = self.window[:, -length:] if whole else self.window[rows, -length:]
-            res = self.model(win[..., :60].unflatten(-1, (5, 12)), root=win[..., 60:])
-            target = max(self.count[rows[0]].item() - 1 - self.delay, 0)
-            at = target - (self.count[rows[0]].item() - length)
-            for k, v in res.items():
-                if whole:
-                    out[k] = v[:, at]
-                else:
-                    out.setdefault(k, v.new_empty((self.batch,) + v.shape[2:]))[rows] = v[:, at]
-        return out
+        if self.window is None:
+            self.window = frame.expand(-1, self.size, -1).clone()
+        else:
+            self.window = torch.cat((self.window[:, 1:], frame), 1)
+            if self.fresh.any():
+                self.window[self.fresh] = frame[self.fresh].expand(-1, self.size, -1)
+        self.fresh[:] = False
+        w = self.window
+        res = self.model(w[..., :60].unflatten(-1, (5, 12)), root=w[..., 60:])
+        return {k: v[:, self.past] for k, v in res.items()}
