@@ -164,3 +164,15 @@ def test_no_skeleton_supervision_trains_without_the_skeleton_loss(dataset, tmp_p
           progress=False, stop_after=1)
     _, _, extra = load_checkpoint(p)
     assert extra["training"]["ablation"] == "no-skeleton-supervision"
+
+
+def test_bench_train_times_both_precisions():
+    """``fip-bridge bench train`` prints float32 and bfloat16 step times and their ratio
+    (the speed itself is the benchmark's to report, not this test's)."""
+    r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", "bench", "train", "--batch", "1",
+                        "--window", "20", "--rounds", "1", "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    assert set(out["median_s"]) == {"float32", "bfloat16"} and min(out["median_s"].values()) > 0
+    assert out["speedup_bf16"] > 0 and out["machine"]["torch_threads"] == 1

@@ -1,7 +1,8 @@
-"""``fip-bridge bench model|server``: speed measurements that print medians (the project
-keeps timing out of unit tests). ``model`` times the network's streaming step
+"""``fip-bridge bench model|server|train``: speed measurements that print medians (the
+project keeps timing out of unit tests). ``model`` times the network's streaming step
 (``fip_bridge.model.bench``); ``server`` the live server (``fip_bridge.server.bench``,
-imported only when asked for)."""
+imported only when asked for); ``train`` one training step, float32 against bfloat16
+(``fip_bridge.train.bench_train``)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,13 @@ def _run_model(args) -> int:
     return 0
 
 
+def _run_train(args) -> int:
+    from ..train.bench_train import run_train_bench, text
+    r = run_train_bench(args.batch, args.window, args.rounds, args.threads, args.device)
+    print(json.dumps(r, indent=2) if args.json else text(r))
+    return 0
+
+
 def _run_server(args) -> int:
     try:
         server_bench = importlib.import_module("fip_bridge.server.bench")
@@ -34,7 +42,8 @@ def _run_server(args) -> int:
 
 
 def register(sub) -> None:
-    bench = sub.add_parser("bench", help="speed: the model's streaming step or the live server")
+    bench = sub.add_parser("bench", help="speed: the model's streaming step, the live server, "
+                           "a training step")
     actions = bench.add_subparsers(dest="action", required=True)
     m = actions.add_parser("model", help="streaming step time per frame (median, p99) for 1, 8 "
                            "and 32 performers on one CPU core: eager, fast, ONNX Runtime and "
@@ -49,6 +58,15 @@ def register(sub) -> None:
                    help="batch sizes (performers per step)")
     m.add_argument("--json", action="store_true", help="print one JSON object")
     m.set_defaults(func=_run_model)
+    t = actions.add_parser("train", help="one training step's wall time, float32 against "
+                           "bfloat16 autocast (train --amp)")
+    t.add_argument("--batch", type=int, default=6)
+    t.add_argument("--window", type=int, default=1200)
+    t.add_argument("--rounds", type=int, default=3)
+    t.add_argument("--threads", type=int, default=1)
+    t.add_argument("--device", default="cpu")
+    t.add_argument("--json", action="store_true")
+    t.set_defaults(func=_run_train)
     s = actions.add_parser("server", help="the live server's latency and capacity over real "
                            "sockets (options: fip-bridge bench server --help)", add_help=False,
                            prefix_chars="+")   # every argument passes through to the server bench
