@@ -13,6 +13,7 @@ from fip_bridge.outputs import pose as P
 from fip_bridge.outputs.protocol import Calibrate, SetMeasurements, YawReset
 from fip_bridge.sensors.calibration import Calibration, CalibrationState
 from fip_bridge.sensors.sample import SensorSample
+from fip_bridge.server import frame_numpy as F
 from fip_bridge.server.config import (ConfigError, DEFAULT_MEASUREMENTS, PerformerConfig,
                                       ServerConfig, apply_overrides, default_sites, from_dict,
                                       load_config, parse_spec)
@@ -48,7 +49,9 @@ def test_batched_calibration_equals_calibration_apply():
     for pid in range(3):
         e.ingest(samples(pid, 5), 0.1)
     frames = [p.assembler.frame(0.1) for p in e.performers]
-    ori, acc = e._calibrated(np.stack([fr.ori for fr in frames]), np.stack([fr.acc for fr in frames]))
+    e._calibration_terms()
+    ori, acc = F.calibrated(np.stack([fr.ori for fr in frames]), np.stack([fr.acc for fr in frames]),
+                            e._w, e._wt, e._s, e._o)
     ori, acc = torch.from_numpy(ori), torch.from_numpy(acc)
     for p, fr in zip(e.performers, frames):
         o, a = (p.calibration or Calibration()).apply(fr.ori, fr.acc)
