@@ -83,8 +83,8 @@ class Server(InputsOutputs):
         self.latencies: deque[int] = deque(maxlen=120)
         self._encoder = FrameEncoder()
         self._send_open = False
-        self._keep_warm = (cfg.keep_warm and hasattr(stream, "warm")
-                           and len(cfg.performers) <= WARM_MAX_PERFORMERS)
+        warm = getattr(stream, "warm", None)   # the fused frame runner's (keep_warm)
+        self._warm = warm if cfg.keep_warm and len(cfg.performers) <= WARM_MAX_PERFORMERS else None
         self._warmed: float | None = None   # the frame (``engine.next_t``) last warmed for
         self._profile_path = os.environ.get("FIP_BRIDGE_PROFILE") or None
         self._stop = asyncio.Event()
@@ -167,12 +167,13 @@ class Server(InputsOutputs):
             warm_at = self._warm_at()
             if warm_at is not None and now >= warm_at:
                 self._warmed = self.engine.next_t
-                self.engine.stream.warm()
+                self._warm()
                 self.stats["warm_runs"] += 1
                 continue
             self._kick.clear()
             try:
-                await asyncio.wait_for(self._kick.wait(), max(0.0, min(until, warm_at or until) - now))
+                wake = until if warm_at is None else min(until, warm_at)
+                await asyncio.wait_for(self._kick.wait(), max(0.0, wake - now))
             except asyncio.TimeoutError:
                 pass
 
@@ -181,7 +182,7 @@ class Server(InputsOutputs):
         that finds the weights in the cache is ~0.35 ms faster, ``FusedFrameRunner.warm``):
         ``WARM_LEAD_S`` before the frame the pacer expects, once per frame."""
         t = self.engine.next_t
-        if not self._keep_warm or t is None or t == self._warmed:
+        if self._warm is None or t is None or t == self._warmed:
             return None
         return t - WARM_LEAD_S
 
