@@ -156,7 +156,9 @@ def test_windows_carry_the_root_sensor_for_the_peer(built):
     as it scales FIP's (x speed^2)."""
     from fip_bridge.body.rotations import quat_to_matrix
     from fip_bridge.imu.normalization import root_sensor
-    data = WindowData(built, "train", family_weights={})
+    assert "root" not in WindowData(built, "train", family_weights={}).windows(
+        torch.tensor([0]), torch.tensor([0]), 4)          # FIP's runs do not hold it
+    data = WindowData(built, "train", family_weights={}, root=True)
     seq = next(iter_sequences(built, "train"))
     want = root_sensor(quat_to_matrix(torch.as_tensor(seq["imu_ori"])), torch.as_tensor(seq["imu_acc"]))
     w = data.windows(torch.tensor([0]), torch.tensor([3]), 10)

@@ -181,9 +181,10 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     torch.manual_seed(cfg.seed)
     manifest = read_manifest(data)
     shares = parse_weights(cfg.family_weights)
-    train_set = WindowData(data, "train", max_sequences, shares)
+    peer = cfg.arch != "fip"   # the TransPose peer also reads the root sensor
+    train_set = WindowData(data, "train", max_sequences, shares, root=peer)
     val_split = "val" if manifest["shards"].get("val") else "train"
-    val_set = WindowData(data, val_split, max_sequences, shares)
+    val_set = WindowData(data, val_split, max_sequences, shares, root=peer)
     device = torch.device(cfg.device)
     if device.type == "cuda" and world > 1:
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", rank)))

@@ -47,7 +47,10 @@ class WindowData:
     targets already in the root frame (so a training step is only slicing)."""
 
     def __init__(self, folder: str | Path, split: str, max_sequences: int | None = None,
-                 family_weights: dict[str, float] | None = None):
+                 family_weights: dict[str, float] | None = None, root: bool = False):
+        """``root``: also keep the root sensor per frame (``root_sensor``: only the TransPose
+        peer reads it; 48 bytes a frame that FIP's runs need not hold)."""
+        keep_root = root
         x, root, pos, rot, meas, skel, starts, lens, fams = [], [], [], [], [], [], [], [], []
         offset = 0
         for k, seq in enumerate(iter_sequences(folder, split)):
@@ -58,8 +61,9 @@ class WindowData:
             p = torch.as_tensor(seq["joint_pos"])
             p = (root_t[:, None] @ (p - p[:, :1])[..., None])[..., 0]
             x.append(torch.as_tensor(seq["imu_norm"]))
-            root.append(root_sensor(R.quat_to_matrix(torch.as_tensor(seq["imu_ori"])),
-                                    torch.as_tensor(seq["imu_acc"])))
+            if keep_root:
+                root.append(root_sensor(R.quat_to_matrix(torch.as_tensor(seq["imu_ori"])),
+                                        torch.as_tensor(seq["imu_acc"])))
             pos.append(p[:, list(POSITION_JOINTS)])
             rot.append((root_t[:, None] @ g[:, list(REGRESSED_JOINTS)]).flatten(-2))
             meas.append(torch.as_tensor(seq["measurements"]))
@@ -71,7 +75,7 @@ class WindowData:
         if not lens:
             raise ValueError(f"{folder}: the {split!r} split is empty")
         self.x = torch.cat(x).float()                 # (F, 5, 12)
-        self.root = torch.cat(root).float()           # (F, 12) the root sensor (the peer's)
+        self.root = torch.cat(root).float() if keep_root else None   # (F, 12) the peer's
         self.pos = torch.cat(pos).float()             # (F, 19, 3)
         self.rot = torch.cat(rot).float()             # (F, 15, 9)
         self.meas = torch.stack(meas).float()         # (S, 4)
@@ -126,10 +130,12 @@ class WindowData:
             t = off[:, None] + torch.arange(window)
             mask = t <= last
             idx = self.starts[seq][:, None] + torch.minimum(t, last)
-            x, root, pos, rot = self.x[idx], self.root[idx], self.pos[idx], self.rot[idx]
+            x, pos, rot = self.x[idx], self.pos[idx], self.rot[idx]
+            root = None if self.root is None else self.root[idx]
         else:
             x, root, pos, rot, mask = self._time_warped(seq, off, window, speed, last)
-        return {"x": x, "root": root, "pos": pos, "rot": rot, "mask": mask,
+        extra = {} if root is None else {"root": root}
+        return {"x": x, **extra, "pos": pos, "rot": rot, "mask": mask,
                 "measurements": self.meas[seq], "skeleton": self.skel[seq],
                 "initial_pose": rot[:, 0].unflatten(-1, (3, 3))}
 
@@ -147,9 +153,12 @@ class WindowData:
         w = (t - i0).float()
         base = self.starts[seq][:, None]
         lerp = lambda a: torch.lerp(a[base + i0], a[base + i1], w.view(*w.shape, *[1] * (a.dim() - 1)))
-        x, root = lerp(self.x), lerp(self.root)
+        x = lerp(self.x)
         x[..., :3] *= (speed.float() ** 2).view(-1, 1, 1, 1)
-        root[..., :3] *= (speed.float() ** 2).view(-1, 1, 1)
+        root = None
+        if self.root is not None:
+            root = lerp(self.root)
+            root[..., :3] *= (speed.float() ** 2).view(-1, 1, 1)
         return x, root, lerp(self.pos), lerp(self.rot), mask
 
     def fixed_windows(self, n: int, window: int, seed: int) -> dict[str, Tensor]:
