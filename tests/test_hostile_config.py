@@ -58,6 +58,14 @@ def test_the_cli_reports_a_bad_token_type_in_one_line(tmp_path):
     assert isinstance(load_config(None).token, type(None))
 
 
+@pytest.mark.parametrize("command", ["serve", "demo"])
+def test_a_thread_count_it_cannot_use_is_a_one_line_error(command):
+    r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", command, "--threads", "0",
+                        "--seconds", "0.1"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "--threads: 'auto' or a whole number of at least 1, not '0'" in r.stderr
+
+
 def _good() -> dict:
     return json.loads(Calibration().to_json())
 

@@ -157,3 +157,34 @@ def test_engine_feeds_the_peer_the_root_sensor(reads_root):
 
     moved = np.abs(run(True) - run(False)).max()
     assert (moved > 1e-3) if reads_root else (moved < 1e-4), moved
+
+
+def test_two_threads_from_wide_rows_on_give_bit_equal_frames():
+    """``--threads auto`` runs a frame of WIDE_ROWS or more performers on two threads. The
+    poses must be the bits one thread gives (a replay never depends on the count), and
+    the command line refuses a count it cannot use."""
+    import argparse
+    from fip_bridge.model.onnx_export import WIDE_ROWS
+    from fip_bridge.model.runners import step_threads, threads_arg
+    from fip_bridge.server.frame_graph import FusedFrameRunner
+    assert step_threads("auto") == (1, min(2, __import__("os").cpu_count()))
+    assert step_threads(3) == (3, 3) and threads_arg("2") == 2 and threads_arg("auto") == "auto"
+    for bad in ("0", "-1", "two", "1.5"):
+        with pytest.raises(argparse.ArgumentTypeError, match="auto"):
+            threads_arg(bad)
+    torch.manual_seed(0)
+    model = FIP().eval()
+    one, auto = FusedFrameRunner(model, threads=1), FusedFrameRunner(model, wide_threads=2)
+    assert auto._ort._wide is not auto._ort.session and one._ort._wide is one._ort.session
+    n = WIDE_ROWS + 1
+    perf = [PerformerConfig(i, f"p{i}", dict(DEFAULT_MEASUREMENTS), default_sites(i)) for i in range(n)]
+    engines = [Engine(perf, r) for r in (one, auto)]
+    for k in range(12):
+        for e in engines:
+            e.ingest([SensorSample("udp", f"{pid}:{SITES[i]}", *motion(k + 5 * pid, i), k / 60)
+                      for pid in range(n) for i in range(6)], k / 60)
+        a, b = (e.step(k / 60) for e in engines)
+        assert len(a) == n
+        for pa, pb in zip(a, b):
+            assert np.array_equal(pa.local_quats, pb.local_quats)
+            assert np.array_equal(pa.world_positions, pb.world_positions)

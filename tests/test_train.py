@@ -65,6 +65,56 @@ def test_speed_augmentation_resamples_the_clip(dataset):
               progress=False)
 
 
+def test_body_mixing_poses_one_clips_upper_body_on_anothers_legs(dataset, tmp_path):
+    """A mixed window is one clip's root, legs and body with another clip's upper body:
+    every target comes from the clip its joint was taken from, a clip mixed with itself
+    gives back its stored targets, and the sensors are synthesised from the mixed motion."""
+    from fip_bridge.body.joints import REGRESSED_JOINTS, UPPER_BODY_JOINTS
+    data = WindowData(dataset, "train", poses=True)
+    w = int(data.lens.min())                  # a whole clip: the donor's window starts at 0
+    a, b = 0, len(data.lens) - 1
+    assert data.meas[a].tolist() != data.meas[b].tolist()   # two bodies
+    seq, off = torch.tensor([b]), torch.tensor([0])
+    stored_a = data.windows(torch.tensor([a]), off, w)
+    stored_b = data.windows(seq, off, w)
+    gen = torch.Generator().manual_seed(0)
+    data.weights = torch.nn.functional.one_hot(torch.tensor(b), len(data.lens)).double()
+    self_mixed = data.mixed(seq, off, w, gen)          # the donor is the window itself
+    assert torch.allclose(self_mixed["pos"], stored_b["pos"], atol=1e-5)
+    assert torch.allclose(self_mixed["rot"], stored_b["rot"], atol=1e-5)
+    data.weights = torch.nn.functional.one_hot(torch.tensor(a), len(data.lens)).double()
+    mixed = data.mixed(seq, off, w, gen)
+    up = [i for i, j in enumerate(REGRESSED_JOINTS) if j in UPPER_BODY_JOINTS]
+    legs = [i for i, j in enumerate(REGRESSED_JOINTS) if j not in UPPER_BODY_JOINTS]
+    assert torch.allclose(mixed["rot"][..., up, :], stored_a["rot"][..., up, :], atol=1e-5)
+    assert torch.allclose(mixed["rot"][..., legs, :], stored_b["rot"][..., legs, :], atol=1e-5)
+    assert torch.allclose(mixed["pos"][..., [0, 1, 3, 4, 6, 7], :],     # hips, knees, ankles
+                          stored_b["pos"][..., [0, 1, 3, 4, 6, 7], :], atol=1e-5)
+    assert not torch.allclose(mixed["pos"], stored_b["pos"], atol=1e-3)
+    assert mixed["x"].shape == stored_b["x"].shape and torch.isfinite(mixed["x"]).all()
+    # the legs' sensors follow the lower-body clip, the arms' the upper-body one
+    err = lambda x, y, rows: float((x[..., rows, :9] - y[..., rows, :9]).abs().mean())
+    assert err(mixed["x"], stored_b["x"], [2, 3]) < err(mixed["x"], stored_a["x"], [2, 3])
+    assert err(mixed["x"], stored_a["x"], [0, 1]) < err(mixed["x"], stored_b["x"], [0, 1])
+    # in sample: that share of the windows is mixed; without mixing nothing changes
+    data = WindowData(dataset, "train", poses=True)
+    plain = data.sample(6, 30, torch.Generator().manual_seed(2))
+    again = data.sample(6, 30, torch.Generator().manual_seed(2), mixing=0.0)
+    assert all(torch.equal(plain[k], again[k]) for k in plain)
+    some = data.sample(6, 30, torch.Generator().manual_seed(2), mixing=1.0)
+    assert not torch.equal(some["x"], plain["x"]) and torch.equal(some["skeleton"], plain["skeleton"])
+    with pytest.raises(RuntimeError, match="poses=True"):
+        WindowData(dataset, "train").sample(2, 30, torch.Generator(), mixing=0.5)
+    with pytest.raises(ValueError, match="body mixing"):
+        train(dataset, "unused.pt", TrainConfig(epochs=1, body_mixing=1.5, **TINY), progress=False)
+    r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", "train", "--data", str(dataset),
+                        "--out", str(tmp_path / "mix.pt"), "--epochs", "1", "--batch", "2",
+                        "--window", "30", "--threads", "1", "--body-mixing", "0.5", "--quiet"],
+                       capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert load_checkpoint(tmp_path / "mix.pt")[1]["body_mixing"] == 0.5
+
+
 def test_init_starts_from_a_checkpoint(dataset, tmp_path):
     """``--init``: the weights of a checkpoint, a fresh optimiser; another architecture is
     refused by name."""

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 
 def register(sub) -> None:
-    from ..model.runners import RUNNERS
+    from ..model.runners import RUNNERS, threads_arg
     p = sub.add_parser("demo", help="serve the bundled demo clip (no hardware needed): "
                        "calibrates on its T-pose, loops, prints where to connect")
     p.add_argument("--checkpoint", default="default", help="PATH or 'default' (the shipped model)")
@@ -19,7 +19,8 @@ def register(sub) -> None:
     p.add_argument("--vmc", default="127.0.0.1:39539", help="VMC receiver HOST:PORT ('off': none)")
     p.add_argument("--translation", action="store_true", help="gait-based root translation")
     p.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=threads_arg, default="auto", help="the model step's threads "
+                   "(ONNX Runtime and torch); auto: 1, and 2 from 16 performers on")
     p.add_argument("--runner", choices=RUNNERS, default="auto")
     p.set_defaults(func=_run)
 
@@ -57,9 +58,10 @@ def _run(args) -> int:
     from .serve import print_endpoints
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)  # not a line per connection
-    torch.set_num_threads(max(1, args.threads))
+    from ..model.runners import step_threads
+    torch.set_num_threads(step_threads(args.threads)[0])
     cfg, header = demo_config(args)
-    stream = load_stream(args.checkpoint, args.runner, max(1, args.threads))
+    stream = load_stream(args.checkpoint, args.runner, args.threads)
     hold = float(header.get("hold_s", 3.0))
     print(f"demo: {header.get('source', 'recording')}; calibrating on its {hold:g} s T-pose")
     # the clip opens with the T-pose hold: calibrate on most of it, right away

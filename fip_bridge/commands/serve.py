@@ -5,7 +5,7 @@ from __future__ import annotations
 
 def add_serve_arguments(p) -> None:
     """The flags ``serve`` and ``record run`` share; each overrides the config file."""
-    from ..model.runners import RUNNERS
+    from ..model.runners import RUNNERS, threads_arg
     p.add_argument("--config", help="a TOML file: performers, inputs, outputs (see "
                    "fip_bridge/server/config.py)")
     p.add_argument("--checkpoint", default="default", help="PATH or 'default' (the shipped model)")
@@ -35,8 +35,8 @@ def add_serve_arguments(p) -> None:
                    help="place sensors interactively: for each site of the performer (default "
                    "0) no sensor streams to, 'move the sensor on your left forearm now'; the "
                    "result is written to --config (or a new performers.toml)")
-    p.add_argument("--threads", type=int, default=1, help="threads for the model step "
-                   "(torch and ONNX Runtime)")
+    p.add_argument("--threads", type=threads_arg, default="auto", help="the model step's threads "
+                   "(ONNX Runtime and torch); auto: 1, and 2 from 16 performers on")
     p.add_argument("--runner", choices=RUNNERS, default="auto",
                    help="the model's step: onnx-int8 (ONNX Runtime, int8 matrix products), onnx "
                    "(ONNX Runtime, float), fast (refactored torch, same maths), eager (the "
@@ -49,9 +49,10 @@ def server_setup(args):
     import torch
     from ..server.frame_graph import load_stream
     from ..server.config import apply_overrides, load_config
-    torch.set_num_threads(max(1, args.threads))
+    from ..model.runners import step_threads
+    torch.set_num_threads(step_threads(args.threads)[0])
     cfg = apply_overrides(load_config(args.config), args)
-    return cfg, load_stream(args.checkpoint, args.runner, max(1, args.threads))
+    return cfg, load_stream(args.checkpoint, args.runner, args.threads)
 
 
 def _scope(host: str) -> str:

@@ -32,6 +32,10 @@ def register(sub) -> None:
     p.add_argument("--speed-range", type=float, nargs=2, metavar=("LO", "HI"),
                    default=d.speed_range, help="playback-speed augmentation: each window at a "
                    "log-uniform speed in [LO, HI], e.g. 0.8 1.25 (default off)")
+    p.add_argument("--body-mixing", type=float, default=d.body_mixing, metavar="SHARE",
+                   help="upper/lower-body mixing: this share of the windows (0-1) puts another "
+                   "clip's upper body on the window's legs and root, sensors synthesised anew "
+                   "(default 0: off)")
     p.add_argument("--init", default=d.init, metavar="CHECKPOINT",
                    help="start from these weights (a fine-tune; 'default' = the shipped model) "
                    "with a fresh optimiser and learning-rate schedule")
@@ -55,7 +59,8 @@ def _run(args) -> int:
                       max_minutes=args.max_minutes, threads=args.threads,
                       checkpoint_every=args.checkpoint_every,
                       family_weights=args.family_weights, device=args.device, amp=args.amp,
-                      speed_range=tuple(args.speed_range), init=args.init)
+                      speed_range=tuple(args.speed_range), body_mixing=args.body_mixing,
+                      init=args.init)
     res = train(args.data, args.out, cfg, resume=args.resume, progress=not args.quiet,
                 max_sequences=args.max_sequences)
     print(json.dumps(res))

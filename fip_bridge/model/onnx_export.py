@@ -118,20 +118,32 @@ def export(model: FIP, path, opset: int = 17):
     return path
 
 
+WIDE_ROWS = 16   # performers from which a step may use several threads (README, "Measured")
+
+
+def _session(src: str | bytes, threads: int):
+    import onnxruntime as ort      # a run-time option, imported only when used
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    return ort.InferenceSession(src, opts, providers=["CPUExecutionProvider"])
+
+
 class OnnxFIPStream:
     """``FIPStream``'s interface on ONNX Runtime: ``reset`` computes the per-performer
     context with torch (``FIP.encode``), each ``step`` is one ``session.run``."""
 
     delay = 0
 
-    def __init__(self, model: FIP, path: str | Path | bytes, threads: int = 1, weights=None):
-        import onnxruntime as ort      # a run-time option, imported only when used
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = threads
-        opts.inter_op_num_threads = 1
-        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    def __init__(self, model: FIP, path: str | Path | bytes, threads: int = 1, weights=None,
+                 wide_threads: int = 1):
         src = path if isinstance(path, bytes) else str(path)
-        self.session = ort.InferenceSession(src, opts, providers=["CPUExecutionProvider"])
+        self.session = _session(src, threads)
+        # From WIDE_ROWS performers a step runs on ``wide_threads`` threads; below that a
+        # second thread costs more in hand-over than it saves. The outputs are bit-equal
+        # across thread counts (tested), so the choice never changes a replay.
+        self._wide = _session(src, wide_threads) if wide_threads > threads else self.session
         self._outputs = [o.name for o in self.session.get_outputs()]
         self.model, self.w = model, prepare(model) if weights is None else weights
         self.feeds: dict[str, np.ndarray] | None = None
@@ -171,7 +183,8 @@ class OnnxFIPStream:
         if self.feeds is None:
             raise RuntimeError("OnnxFIPStream.run before reset")
         self.feeds.update(feeds)
-        out = dict(zip(self._outputs, self.session.run(None, self.feeds)))
+        session = self._wide if self.feeds["context"].shape[0] >= WIDE_ROWS else self.session
+        out = dict(zip(self._outputs, session.run(None, self.feeds)))
         for k in INPUTS[1:4]:
             self.feeds[k] = out["new_" + k]
         return out

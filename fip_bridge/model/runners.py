@@ -16,6 +16,9 @@ Other architectures (the TransPose-style peer) always run their own stream. In t
 
 from __future__ import annotations
 
+import argparse
+import os
+
 from .fip import FIP
 from .stream import make_stream
 
@@ -41,3 +44,24 @@ def make_runner(model, runner: str = "eager", threads: int = 1):
         return make_stream(model)
     from .fast import FastFIPStream
     return FastFIPStream(model, backend=_BACKEND[runner], threads=threads)
+
+
+def threads_arg(text: str) -> int | str:
+    """argparse type of ``--threads``: ``auto`` or a count of at least 1."""
+    if text == "auto":
+        return text
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"'auto' or a whole number of at least 1, not {text!r}")
+    return int(text)
+
+
+def step_threads(threads: int | str) -> tuple[int, int]:
+    """``--threads`` -> (threads below ``onnx_export.WIDE_ROWS`` performers, threads from there on).
+    ``auto``: 1 and 2 (32 performers' p99 6.5 -> 4.5-5.7 ms on 2 cores, one performer's
+    median 0.86-1.0 on one thread against 1.05-1.23 on two: README, "Measured")."""
+    if threads == "auto":
+        return 1, min(2, os.cpu_count() or 1)
+    n = int(threads)
+    if n < 1:
+        raise ValueError(f"threads must be 'auto' or at least 1, not {threads!r}")
+    return n, n

@@ -35,7 +35,7 @@ FPS = 60.0
 
 
 def add_arguments(p) -> None:
-    from ..model.runners import RUNNERS
+    from ..model.runners import RUNNERS, threads_arg
     p.add_argument("--checkpoint", default="default",
                    help="PATH or 'default' (random weights of the same architecture if the "
                    "default model is not installed: the speed is the same)")
@@ -43,8 +43,8 @@ def add_arguments(p) -> None:
     p.add_argument("--performers", type=int, nargs="+", default=[1, 32, 64],
                    help="performer counts for the latency table")
     p.add_argument("--max-performers", type=int, default=128, help="capacity search limit")
-    p.add_argument("--threads", type=int, default=1, help="the server's threads for the model step (torch and "
-                   "ONNX Runtime)")
+    p.add_argument("--threads", type=threads_arg, default="auto", help="the model step's threads "
+                   "(ONNX Runtime and torch); auto: 1, and 2 from 16 performers on")
     p.add_argument("--runner", choices=RUNNERS, default="auto",
                    help="the server's model step (see fip-bridge serve --help)")
     p.add_argument("--stalled-client", action="store_true",
@@ -105,7 +105,7 @@ def _stalled_client(port: int) -> socket.socket:
     return s
 
 
-async def _measure(n: int, ckpt: str, seconds: float, threads: int, tmp: Path,
+async def _measure(n: int, ckpt: str, seconds: float, threads: int | str, tmp: Path,
                    runner: str = "auto", stalled: bool = False, keep_warm: bool = True) -> dict:
     from websockets.asyncio.client import connect
     import msgpack
@@ -283,7 +283,7 @@ def run(args) -> int:
     else:
         load = f", load {machine['load_average_1m']:.2f}" if "load_average_1m" in machine else ""
         print(f"machine: {machine['cpu']}, {machine['cores']} cores{load}; "
-              f"model: {model}; runner {args.runner}; torch threads {args.threads}")
+              f"model: {model}; runner {args.runner}; threads {args.threads}")
         print(f"most performers sustained at 60 Hz: {sustained} (searched in steps of 16)")
     return 0
 

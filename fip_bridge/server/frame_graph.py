@@ -101,14 +101,14 @@ class FusedFrameRunner:
 
     delay = 0
 
-    def __init__(self, model: FIP, int8: bool = True, threads: int = 1):
+    def __init__(self, model: FIP, int8: bool = True, threads: int = 1, wide_threads: int = 1):
         if not isinstance(model, FIP):
             raise TypeError(f"the fused frame runs FIP models, not {type(model).__name__}")
         w = prepare(model)
         graph = export_frame_graph(model, w)
         if int8:
             graph = quantize_int8(graph, int8_shapes(w))
-        self._ort = OnnxFIPStream(model, graph, threads=threads, weights=w)
+        self._ort = OnnxFIPStream(model, graph, threads=threads, weights=w, wide_threads=wide_threads)
 
     def reset(self, measurements: Tensor, initial_pose: Tensor) -> dict[str, Tensor]:
         out = self._ort.reset(measurements, initial_pose)
@@ -141,14 +141,16 @@ class FusedFrameRunner:
                               "sensor2bone": sensor2bone, "acc_offset": acc_offset, "offsets": offsets})
 
 
-def load_stream(checkpoint: str = "default", runner: str = "auto", threads: int = 1):
+def load_stream(checkpoint: str = "default", runner: str = "auto", threads: int | str = "auto"):
     """A checkpoint path, or ``"default"`` (the shipped model) -> the engine's runner
     (``model.runners``: auto, onnx-int8, onnx, fast, eager); a FIP model on an ONNX runner
-    runs the whole frame as one graph (``FusedFrameRunner``)."""
+    runs the whole frame as one graph (``FusedFrameRunner``). ``threads``: the model step's
+    threads, or ``"auto"``: one, and two from ``onnx_export.WIDE_ROWS`` performers on (fused runner)."""
     from ..model import load_checkpoint, resolve_checkpoint
-    from ..model.runners import make_runner, resolve_runner
+    from ..model.runners import make_runner, resolve_runner, step_threads
     name = resolve_runner(runner)   # a bad name fails before the checkpoint loads
+    n, wide = step_threads(threads)
     model, _, _ = load_checkpoint(resolve_checkpoint(checkpoint))
     if isinstance(model, FIP) and name in ("onnx", "onnx-int8"):
-        return FusedFrameRunner(model.eval(), int8=name == "onnx-int8", threads=threads)
-    return make_runner(model.eval(), runner, threads)
+        return FusedFrameRunner(model.eval(), int8=name == "onnx-int8", threads=n, wide_threads=wide)
+    return make_runner(model.eval(), runner, n)

@@ -67,6 +67,9 @@ class TrainConfig:
     amp: bool = False            # bfloat16 autocast: CUDA, or a CPU with AMX (2.3x here, same accuracy)
     # playback-speed augmentation: each window at a log-uniform speed in [lo, hi] (0 0: off)
     speed_range: tuple[float, float] = (0.0, 0.0)
+    # upper/lower-body mixing: this share of the windows puts another clip's upper body on
+    # the window's legs and root, sensors synthesised anew (train/windows.py ``mixed``)
+    body_mixing: float = 0.0
     init: str = ""               # start from this checkpoint's weights (a fine-tune), not random
 
 
@@ -173,6 +176,8 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     speeds = tuple(cfg.speed_range) if cfg.speed_range[0] > 0 else None
     if speeds is not None and not 0 < speeds[0] <= speeds[1]:  # before minutes of loading
         raise ValueError(f"speed range {speeds}: write LO HI with 0 < LO <= HI, e.g. 0.8 1.25")
+    if not 0.0 <= cfg.body_mixing <= 1.0:
+        raise ValueError(f"body mixing {cfg.body_mixing}: a share of the windows, 0 to 1")
     rank, world = _dist()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -182,7 +187,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     manifest = read_manifest(data)
     shares = parse_weights(cfg.family_weights)
     peer = cfg.arch != "fip"   # the TransPose peer also reads the root sensor
-    train_set = WindowData(data, "train", max_sequences, shares, root=peer)
+    train_set = WindowData(data, "train", max_sequences, shares, root=peer, poses=cfg.body_mixing > 0)
     val_split = "val" if manifest["shards"].get("val") else "train"
     val_set = WindowData(data, val_split, max_sequences, shares, root=peer)
     device = torch.device(cfg.device)
@@ -247,7 +252,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         for g in opt.param_groups:
             g["lr"] = _lr(cfg, step, total)
         batch = {k: v.to(device, non_blocking=True)
-                 for k, v in train_set.sample(cfg.batch, cfg.window, gen, speeds).items()}
+                 for k, v in train_set.sample(cfg.batch, cfg.window, gen, speeds, cfg.body_mixing).items()}
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp):
             out_b = forward(ddp, batch, wants_root=getattr(model, "wants_root", False))
         terms = losses({k: v.float() for k, v in out_b.items()}, batch, cfg.position_weight,

@@ -18,11 +18,22 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from ..body import kinematics as K
 from ..body import rotations as R
-from ..body.joints import POSITION_JOINTS, REGRESSED_JOINTS
+from ..body.joints import POSITION_JOINTS, REGRESSED_JOINTS, UPPER_BODY_JOINTS
+from ..imu.corruption import CorruptionConfig
 from ..imu.normalization import root_sensor
-from .dataset import family
+from .dataset import family, sensor_inputs
 from .shards import iter_sequences
+
+
+def root_frame_targets(glob: Tensor, pos: Tensor) -> tuple[Tensor, Tensor]:
+    """Posed frames ``glob (F, 24, 3, 3)``, ``pos (F, 24, 3)`` -> the training targets in
+    the root frame: the 19 joint positions relative to the root (F, 19, 3) and the 15
+    regressed rotations (F, 15, 9)."""
+    root_t = glob[..., 0, :, :].transpose(-1, -2)[..., None, :, :]
+    p = (root_t @ (pos - pos[..., :1, :])[..., None])[..., 0]
+    return p[..., list(POSITION_JOINTS), :], (root_t @ glob[..., list(REGRESSED_JOINTS), :, :]).flatten(-2)
 
 
 def parse_weights(text: str) -> dict[str, float]:
@@ -47,25 +58,32 @@ class WindowData:
     targets already in the root frame (so a training step is only slicing)."""
 
     def __init__(self, folder: str | Path, split: str, max_sequences: int | None = None,
-                 family_weights: dict[str, float] | None = None, root: bool = False):
+                 family_weights: dict[str, float] | None = None, root: bool = False,
+                 poses: bool = False):
         """``root``: also keep the root sensor per frame (``root_sensor``: only the TransPose
-        peer reads it; 48 bytes a frame that FIP's runs need not hold)."""
+        peer reads it; 48 bytes a frame that FIP's runs need not hold). ``poses``: also keep
+        the local rotations, root positions and rest skeletons that body mixing re-poses
+        (``mixed``; 400 bytes a frame)."""
         keep_root = root
         x, root, pos, rot, meas, skel, starts, lens, fams = [], [], [], [], [], [], [], [], []
+        local, root_pos, rest, acc_n = [], [], [], []
         offset = 0
         for k, seq in enumerate(iter_sequences(folder, split)):
             if max_sequences is not None and k >= max_sequences:
                 break
-            g = R.quat_to_matrix(torch.as_tensor(seq["global_rot"]))          # (F, 24, 3, 3)
-            root_t = g[:, 0].transpose(-1, -2)
-            p = torch.as_tensor(seq["joint_pos"])
-            p = (root_t[:, None] @ (p - p[:, :1])[..., None])[..., 0]
+            p, r = root_frame_targets(R.quat_to_matrix(torch.as_tensor(seq["global_rot"])),
+                                      torch.as_tensor(seq["joint_pos"]))
             x.append(torch.as_tensor(seq["imu_norm"]))
             if keep_root:
                 root.append(root_sensor(R.quat_to_matrix(torch.as_tensor(seq["imu_ori"])),
                                         torch.as_tensor(seq["imu_acc"])))
-            pos.append(p[:, list(POSITION_JOINTS)])
-            rot.append((root_t[:, None] @ g[:, list(REGRESSED_JOINTS)]).flatten(-2))
+            if poses:
+                local.append(torch.as_tensor(seq["local_rot"]))
+                root_pos.append(torch.as_tensor(seq["joint_pos"][:, 0]))
+                rest.append(torch.as_tensor(seq["rest_joints"]))
+                acc_n.append(int(seq["seq_acc_n"]))
+            pos.append(p)
+            rot.append(r)
             meas.append(torch.as_tensor(seq["measurements"]))
             skel.append(torch.as_tensor(seq["skeleton"]).flatten())
             fams.append(family(str(seq["seq_corpus"])))
@@ -80,6 +98,11 @@ class WindowData:
         self.rot = torch.cat(rot).float()             # (F, 15, 9)
         self.meas = torch.stack(meas).float()         # (S, 4)
         self.skel = torch.stack(skel).float()         # (S, 57)
+        if poses:   # body mixing's raw material
+            self.local = torch.cat(local).float()     # (F, 24, 4) local rotations, quaternions
+            self.root_pos = torch.cat(root_pos).float()   # (F, 3)
+            self.rest = torch.stack(rest).float()     # (S, 24, 3)
+            self.acc_n = acc_n                        # (S,) each sequence's acceleration stencil
         self.starts = torch.tensor(starts)
         self.lens = torch.tensor(lens)
         self.frames = int(self.lens.sum())
@@ -110,9 +133,10 @@ class WindowData:
         return {f: round(v, 4) for f, v in sorted(out.items())}
 
     def sample(self, n: int, window: int, gen: torch.Generator,
-               speed_range: tuple[float, float] | None = None) -> dict[str, Tensor]:
+               speed_range: tuple[float, float] | None = None, mixing: float = 0.0) -> dict[str, Tensor]:
         """``n`` windows of ``window`` frames, sequences drawn by ``weights``; with
-        ``speed_range`` each window plays its clip at a log-uniform speed in that range."""
+        ``speed_range`` each window plays its clip at a log-uniform speed in that range;
+        with ``mixing`` that share of the windows is re-posed by ``mixed`` (at 1x)."""
         seq = torch.multinomial(self.weights, n, replacement=True, generator=gen)
         speed = None
         if speed_range is not None:
@@ -121,15 +145,52 @@ class WindowData:
         span = window if speed is None else torch.ceil((window - 1) * speed).long() + 1
         room = (self.lens[seq] - span + 1).clamp(min=1).double()
         off = (torch.rand(n, generator=gen, dtype=torch.float64) * room).long()
-        return self.windows(seq, off, window, speed)
+        out = self.windows(seq, off, window, speed)
+        if mixing > 0:
+            rows = (torch.rand(n, generator=gen) < mixing).nonzero()[:, 0]
+            if len(rows):
+                for k, v in self.mixed(seq[rows], off[rows], window, gen).items():
+                    out[k] = out[k].clone()
+                    out[k][rows] = v.to(out[k].dtype)
+        return out
+
+    def mixed(self, seq: Tensor, off: Tensor, window: int, gen: torch.Generator) -> dict[str, Tensor]:
+        """Upper/lower-body mixing: windows of ``seq`` from ``off`` (their root, legs and
+        body) with the upper body (``UPPER_BODY_JOINTS``' local rotations) of other windows
+        drawn as ``sample`` draws, posed on ``seq``'s skeleton. The sensors are synthesised
+        anew from the mixed motion (``seq``'s acceleration stencil, a fresh draw of the
+        corruption model) and the targets come from the same poses, so a mixed window is a
+        new, physically consistent motion, not a splice of recorded signals."""
+        if not hasattr(self, "local"):
+            raise RuntimeError("body mixing needs WindowData(..., poses=True)")
+        donor = torch.multinomial(self.weights, len(seq), replacement=True, generator=gen)
+        room = (self.lens[donor] - window + 1).clamp(min=1).double()
+        d_off = (torch.rand(len(seq), generator=gen, dtype=torch.float64) * room).long()
+        idx, mask = self._frames(seq, off, window)
+        d_idx, d_mask = self._frames(donor, d_off, window)
+        local = self.local[idx].clone()                      # (n, W, 24, 4)
+        up = list(UPPER_BODY_JOINTS)
+        local[:, :, up] = self.local[d_idx][:, :, up]
+        glob, pos = K.forward_kinematics(R.quat_to_matrix(local), self.rest[seq][:, None],
+                                         self.root_pos[idx])
+        x = torch.stack([sensor_inputs(glob[i], pos[i], self.acc_n[int(s)], CorruptionConfig(), gen)[2].x
+                         for i, s in enumerate(seq)])
+        p, r = root_frame_targets(glob, pos)
+        return {"x": x, "pos": p, "rot": r, "mask": mask & d_mask,
+                "initial_pose": r[:, 0].unflatten(-1, (3, 3))}
+
+    def _frames(self, seq: Tensor, off: Tensor, window: int) -> tuple[Tensor, Tensor]:
+        """Flat frame indices (n, window) of windows at ``off`` (held at the last frame past
+        a clip's end) and the mask of the real ones."""
+        last = (self.lens[seq] - 1)[:, None]
+        t = off[:, None] + torch.arange(window)
+        return self.starts[seq][:, None] + torch.minimum(t, last), t <= last
 
     def windows(self, seq: Tensor, off: Tensor, window: int,
                 speed: Tensor | None = None) -> dict[str, Tensor]:
         last = (self.lens[seq] - 1)[:, None]
         if speed is None:
-            t = off[:, None] + torch.arange(window)
-            mask = t <= last
-            idx = self.starts[seq][:, None] + torch.minimum(t, last)
+            idx, mask = self._frames(seq, off, window)
             x, pos, rot = self.x[idx], self.pos[idx], self.rot[idx]
             root = None if self.root is None else self.root[idx]
         else:
