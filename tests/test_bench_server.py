@@ -18,7 +18,8 @@ def test_bench_server_reports_stages_and_survives_a_stalled_client(tmp_path):
     ckpt = make_checkpoint(tmp_path / "random.pt")
     r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", "bench", "server", "--json",
                         "--checkpoint", str(ckpt), "--runner", "fast", "--performers", "2",
-                        "--max-performers", "0", "--seconds", "2", "--stalled-client"],
+                        "--max-performers", "0", "--seconds", "2", "--stalled-client",
+                        "--stalled-rounds", "2"],
                        capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout)
@@ -34,5 +35,7 @@ def test_bench_server_reports_stages_and_survives_a_stalled_client(tmp_path):
     assert with_stalled["stalled_client"] is True
     # the reading client still gets its frames at the rate it got them alone
     assert with_stalled["fps_per_performer"] > 0.8 * row["fps_per_performer"]
-    assert isinstance(stall["e2e_p99_delta_ms"], float)
+    assert isinstance(stall["e2e_p99_delta_ms"], float) and len(stall["pairs"]) == 2
+    # two pairs, each against its own baseline: the reported delta is their median
+    assert stall["e2e_p99_delta_ms"] == round(sum(p["e2e_p99_delta_ms"] for p in stall["pairs"]) / 2, 3)
     assert out["targets"]["stalled_client_p99_delta_ms"] == 0.5

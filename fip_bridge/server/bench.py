@@ -50,6 +50,9 @@ def add_arguments(p) -> None:
     p.add_argument("--stalled-client", action="store_true",
                    help="also measure each row with a second client that never reads (tiny "
                    "receive window, positions subscribed): how far it moves the first's p99")
+    p.add_argument("--stalled-rounds", type=int, default=1, metavar="N",
+                   help="with --stalled-client: N pairs per row, each run right after its own "
+                   "baseline; the deltas reported are the median over the pairs (default 1)")
     p.add_argument("--keep-warm-ab", type=int, default=0, metavar="ROUNDS",
                    help="also measure the first --performers count ROUNDS times each with the "
                    "server's keep_warm on and off, alternating: what it buys on this machine")
@@ -239,25 +242,15 @@ def run(args) -> int:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         ckpt, model = _checkpoint(args.checkpoint, tmp)
-        table = [asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner))
-                 for n in args.performers]
-        for row in table:
+        table, stalls = [], []
+        for n in args.performers:
+            row = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner))
+            table.append(row)
             if not args.json:
                 print(_row(row), flush=True)
                 print(_stage_row(row), flush=True)
-        stalls = []
-        if args.stalled_client:
-            for row in table:
-                r = asyncio.run(_measure(row["performers"], ckpt, args.seconds, args.threads, tmp,
-                                         args.runner, stalled=True))
-                d = {"performers": row["performers"], "with": r,
-                     "server_p99_delta_ms": _delta(r, row, "server_ms_p99"),
-                     "e2e_p99_delta_ms": _delta(r, row, "e2e_ms_p99")}
-                stalls.append(d)
-                if not args.json:
-                    print(f"{row['performers']:4d} performers, one client never reading: "
-                          f"{_row(r)[18:]}; p99 moved by {d['e2e_p99_delta_ms']} ms (e2e), "
-                          f"{d['server_p99_delta_ms']} ms (server)", flush=True)
+            if args.stalled_client:   # right after its baseline: the machine drifts in minutes
+                stalls.append(_stalled_pairs(args, ckpt, tmp, row))
         ab = _keep_warm_ab(args, ckpt, tmp) if args.keep_warm_ab > 0 else None
         sustained, tried = 0, []
         n = 16
@@ -307,6 +300,28 @@ def _keep_warm_ab(args, ckpt: str, tmp: Path) -> dict:
             "server_ms_p99_on": p99["on"], "server_ms_p99_off": p99["off"],
             "model_ms_median_on": model["on"], "model_ms_median_off": model["off"],
             "ratio_on_to_off": round(on / off, 3)}
+
+
+def _stalled_pairs(args, ckpt: str, tmp: Path, row: dict) -> dict:
+    """``row``'s count with a client that never reads, ``--stalled-rounds`` times, each run
+    paired with the baseline just before it (``row`` for the first): the median deltas."""
+    n, pairs, first = row["performers"], [], None
+    for k in range(max(1, args.stalled_rounds)):
+        base = row if k == 0 else asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp,
+                                                       args.runner))
+        r = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner, stalled=True))
+        first = first or r
+        pairs.append({"server_p99_delta_ms": _delta(r, base, "server_ms_p99"),
+                      "e2e_p99_delta_ms": _delta(r, base, "e2e_ms_p99")})
+    med = lambda key: (None if any(p[key] is None for p in pairs)
+                       else round(float(np.median([p[key] for p in pairs])), 3))
+    d = {"performers": n, "with": first, "pairs": pairs,
+         "server_p99_delta_ms": med("server_p99_delta_ms"), "e2e_p99_delta_ms": med("e2e_p99_delta_ms")}
+    if not args.json:
+        print(f"{n:4d} performers, one client never reading: {_row(first)[18:]}; p99 moved by "
+              f"{d['e2e_p99_delta_ms']} ms (e2e), {d['server_p99_delta_ms']} ms (server)"
+              f"{f', median of {len(pairs)} pairs' if len(pairs) > 1 else ''}", flush=True)
+    return d
 
 
 def _delta(a: dict, b: dict, key: str):
