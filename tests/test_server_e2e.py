@@ -115,6 +115,52 @@ def test_keep_warm_runs_the_model_before_each_frame_and_changes_no_pose(tmp_path
     assert (warm >= len(frames) // 2) if keep_warm else warm == 0, (warm, len(frames))
 
 
+def test_a_stalled_clients_frames_are_encoded_after_a_reading_clients(tmp_path, ckpt):
+    """A client that stopped reading (positions subscribed, a 2 KiB receive window) must not
+    delay a reading client's frames: once its backlog builds, its group is
+    encoded after the reading client's frames have gone out. Seen by wrapping the server's
+    real encoder to log which group each call serves; 12 performers, so the stalled
+    client's socket fills within a second."""
+    from fip_bridge.server.bench import _stalled_client
+    from fip_bridge.server.config import DEFAULT_MEASUREMENTS, PerformerConfig, default_sites
+    n_perf, calls = 12, []   # calls: (frame, positions, the stalled client has a backlog)
+
+    async def send(server):
+        stall = _stalled_client(server.port)
+        real = server._encoder.encode
+
+        def logged(poses, convention="unity", positions=False):
+            calls.append((poses[0].t_us if poses else None, positions,
+                          any(c.positions and c.queue for c in server.clients)))
+            return real(poses, convention, positions)
+        server._encoder.encode = logged
+        await until(lambda: "udp" in server.input_addrs and len(server.clients) == 2)
+        try:
+            with udp_socket() as s:
+                for k in range(2 * N):
+                    for pid in range(n_perf):
+                        sensors = [(i, *motion(k + pid, i), k * 16667) for i in range(6)]
+                        s.sendto(fipudp.encode_packet(k, pid, sensors), server.input_addrs["udp"])
+                    await asyncio.sleep(1 / 60)
+        finally:
+            stall.close()
+
+    performers = [PerformerConfig(i, f"p{i}", dict(DEFAULT_MEASUREMENTS), default_sites(i))
+                  for i in range(n_perf)]
+    client, rec, cfg, server = asyncio.run(session(
+        tmp_path, ckpt, {"type": "udp", "name": "udp", "port": 0}, send, 2 * N * 6 * n_perf,
+        performers=performers))
+    frames: dict[int, list[tuple[bool, bool]]] = {}
+    for t, pos, backlog in calls:
+        frames.setdefault(t, []).append((pos, backlog))
+    # frames the stalled client was stuck through (a backlog at both calls): the reading
+    # client's group (no positions) is encoded and sent first
+    stuck = [f for f in frames.values() if len(f) == 2 and f[0][1] and f[1][1]]
+    assert len(stuck) > N // 2, "the stalled client never built a backlog"
+    assert all(not f[0][0] and f[1][0] for f in stuck), stuck[:5]
+    assert all(len(client.frames(p)) >= N for p in range(n_perf))
+
+
 def test_osc_input(tmp_path, ckpt):
     async def send(server):
         await until(lambda: "osc" in server.input_addrs)

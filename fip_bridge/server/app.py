@@ -219,25 +219,29 @@ class Server(InputsOutputs):
     def _send_frames(self, poses, now: float) -> float:
         """Every pose's ``frame`` message, encoded once per (convention, positions) that some
         client wants, stamped with its latency when complete, into the clients' queues.
-        -> when the first batch was encoded (the poses' own ``latency_us``)."""
+        Each group goes out as soon as it is encoded, and groups whose clients all have a
+        backlog (not reading) come last, so a stalled client's encoding never delays a
+        reading one's frame. -> when the first group was encoded (``latency_us``)."""
         groups: dict[tuple[str, bool], list[Client]] = {}
         for c in self.clients:
             groups.setdefault((c.convention, c.positions), []).append(c)
-        first, batches = None, []
-        for (convention, positions), clients in groups.items():
+        first = None
+        for (convention, positions), clients in sorted(
+                groups.items(), key=lambda g: all(c.queue for c in g[1])):
             parts = self._encoder.encode(poses, convention, positions)
             t = self.clock()
-            first = t if first is None else first
             lat = int((t - now) * 1e6)
-            batches.append(([finish(head, p.latency_us + lat, tail) for p, (head, tail)
-                             in zip(poses, parts)], clients))
-        self.engine.profile.mark("encode")
-        self._send_open = bool(poses)   # the first socket write marks "send"
-        for msgs, clients in batches:  # an idle client's frame is written here (write-through)
-            for pose, msg in zip(poses, msgs):
+            msgs = [finish(head, p.latency_us + lat, tail) for p, (head, tail) in zip(poses, parts)]
+            if first is None:
+                first = t
+                self.engine.profile.mark("encode")
+                self._send_open = bool(poses)   # the first socket write marks "send"
+            for pose, msg in zip(poses, msgs):  # an idle client's is written here (write-through)
                 for c in clients:
                     if c.wants(pose.performer):
                         c.put(msg, frame=True)
+        if first is None:
+            self.engine.profile.mark("encode")
         return self.clock() if first is None else first
 
     def _events(self) -> None:
