@@ -31,6 +31,7 @@ FINETUNES=(   # name, then its options (with --epochs 1 --init <the previous sta
     "cmu8c --lr 1.5e-4 $W1200 --family-weights cmu=0.8,bandai=0.1,reactidle=0.1"
     "cmu8d --lr 1e-4 $W1200 --family-weights cmu=0.8,bandai=0.1,reactidle=0.1"
     "cmu8e --lr 7e-5 $W1200 --family-weights cmu=0.8,bandai=0.1,reactidle=0.1"
+    "cmu9 --lr 5e-5 $W1200 --family-weights cmu=0.9,bandai=0.05,reactidle=0.05"
 )
 mkdir -p "$OUT"
 DATA=${DATA:-$OUT/dataset}

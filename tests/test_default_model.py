@@ -17,8 +17,8 @@ from motion_fixtures import MOCAP
 def test_default_model_is_shipped_small_and_plain():
     assert DEFAULT_CHECKPOINT.stat().st_size < 15e6
     blob = torch.load(DEFAULT_CHECKPOINT, weights_only=True)  # no pickled code inside
-    assert blob["extra"]["training"]["epochs_done"] == 1.0   # the last of eight stages
-    assert [s["steps"] for s in blob["extra"]["lineage"]] == [1160, 464] + [412] * 6
+    assert blob["extra"]["training"]["epochs_done"] == 1.0   # the last of nine stages
+    assert [s["steps"] for s in blob["extra"]["lineage"]] == [1160, 464] + [412] * 7
     assert blob["model_config"]["shape_fusion"] == "concat"
     model, config, _ = load_default()
     assert isinstance(model, FIP) and not model.training and config["ablation"] == "none"
@@ -36,6 +36,6 @@ def test_default_model_matches_the_model_cards_quick_check(runner, tol):
     assert r.returncode == 0, r.stderr[-2000:]
     got = json.loads(r.stdout)
     assert got["frames"] == 11330 and got["sequences"] == 14 and got["runner"] == runner
-    card = {"SIP": 13.13, "Ang": 8.99, "Aang": 6.98, "Pos": 5.13, "Jitter": 1.87}
+    card = {"SIP": 12.50, "Ang": 8.78, "Aang": 6.84, "Pos": 5.05, "Jitter": 1.87}
     for k, v in card.items():
         assert abs(got[k] - v) < tol, (k, got[k], v)
