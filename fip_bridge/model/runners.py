@@ -57,8 +57,8 @@ def threads_arg(text: str) -> int | str:
 
 def step_threads(threads: int | str) -> tuple[int, int]:
     """``--threads`` -> (threads below ``onnx_export.WIDE_ROWS`` performers, threads from there on).
-    ``auto``: 1 and 2 (32 performers' p99 6.5 -> 4.5-5.7 ms on 2 cores, one performer's
-    median 0.86-1.0 on one thread against 1.05-1.23 on two: README, "Measured")."""
+    ``auto``: 1 and 2 (at 32 performers on 2 cores the model stage's median 2.54 -> 2.33 ms;
+    one performer is faster on one thread, 0.86-1.0 ms against 1.05-1.23: README, "Measured")."""
     if threads == "auto":
         return 1, min(2, os.cpu_count() or 1)
     n = int(threads)
