@@ -3,6 +3,8 @@ engine's per-stage profile covers every stage."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -167,7 +169,7 @@ def test_two_threads_from_wide_rows_on_give_bit_equal_frames():
     from fip_bridge.model.onnx_export import WIDE_ROWS
     from fip_bridge.model.runners import step_threads, threads_arg
     from fip_bridge.server.frame_graph import FusedFrameRunner
-    assert step_threads("auto") == (1, min(2, __import__("os").cpu_count()))
+    assert step_threads("auto") == (1, min(2, os.cpu_count()))
     assert step_threads(3) == (3, 3) and threads_arg("2") == 2 and threads_arg("auto") == "auto"
     for bad in ("0", "-1", "two", "1.5"):
         with pytest.raises(argparse.ArgumentTypeError, match="auto"):

@@ -50,23 +50,6 @@ POSITION_JOINTS: tuple[int, ...] = (
 LEAF_JOINTS: tuple[int, ...] = (20, 21, 7, 8, 15)
 UPPER_POSITION_JOINTS: tuple[int, ...] = (3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21)
 LOWER_POSITION_JOINTS: tuple[int, ...] = (1, 2, 4, 5, 7, 8)
-
-
-def _below(top: int) -> tuple[int, ...]:
-    """``top`` and every joint whose chain to the root passes through it."""
-    out = []
-    for j in range(NUM_JOINTS):
-        k = j
-        while k > top:   # a parent's index is below its child's
-            k = PARENTS[k]
-        if k == top:
-            out.append(j)
-    return tuple(out)
-
-
-# Spine1 and all that hangs from it (spine, neck, head, collars, arms, hands): the upper
-# body that upper/lower-body mixing takes from another clip (``train/windows.py``).
-UPPER_BODY_JOINTS: tuple[int, ...] = _below(3)   # 3, 6, 9, 12 .. 23
 # SIP: the global angle error of the hips and shoulders.
 SIP_JOINTS: tuple[int, ...] = (1, 2, 16, 17)
 
@@ -97,6 +80,19 @@ SENSOR_INDEX: dict[str, int] = {name: i for i, name in enumerate(SENSOR_SITES)}
 def children(parent: int) -> list[int]:
     """Direct children of a joint."""
     return [j for j, p in enumerate(PARENTS) if p == parent]
+
+
+def subtree(top: int) -> tuple[int, ...]:
+    """``top`` and every joint below it, in index order."""
+    out = [top]
+    for j in out:
+        out.extend(children(j))
+    return tuple(sorted(out))
+
+
+# Spine1 and all that hangs from it (spine, neck, head, collars, arms, hands): the upper
+# body that upper/lower-body mixing takes from another clip (``train/windows.py``).
+UPPER_BODY_JOINTS: tuple[int, ...] = subtree(3)   # 3, 6, 9, 12 .. 23
 
 
 def skeleton_parent(j: int) -> int:
