@@ -103,6 +103,11 @@ def test_body_mixing_poses_one_clips_upper_body_on_anothers_legs(dataset, tmp_pa
     assert all(torch.equal(plain[k], again[k]) for k in plain)
     some = data.sample(6, 30, torch.Generator().manual_seed(2), mixing=1.0)
     assert not torch.equal(some["x"], plain["x"]) and torch.equal(some["skeleton"], plain["skeleton"])
+    # the peer's root sensor comes from the same synthesised IMUs as the other five
+    peer = WindowData(dataset, "train", root=True, poses=True)
+    mixed_root = peer.mixed(torch.tensor([b]), off, w, torch.Generator().manual_seed(0))["root"]
+    assert mixed_root.shape == peer.windows(seq, off, w)["root"].shape
+    assert not torch.equal(mixed_root, peer.windows(seq, off, w)["root"])   # a fresh draw
     with pytest.raises(RuntimeError, match="poses=True"):
         WindowData(dataset, "train").sample(2, 30, torch.Generator(), mixing=0.5)
     with pytest.raises(ValueError, match="body mixing"):

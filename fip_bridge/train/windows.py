@@ -173,11 +173,14 @@ class WindowData:
         local[:, :, up] = self.local[d_idx][:, :, up]
         glob, pos = K.forward_kinematics(R.quat_to_matrix(local), self.rest[seq][:, None],
                                          self.root_pos[idx])
-        x = torch.stack([sensor_inputs(glob[i], pos[i], self.acc_n[int(s)], CorruptionConfig(), gen)[2].x
-                         for i, s in enumerate(seq)])
+        sensors = [sensor_inputs(glob[i], pos[i], self.acc_n[int(s)], CorruptionConfig(), gen)
+                   for i, s in enumerate(seq)]
         p, r = root_frame_targets(glob, pos)
-        return {"x": x, "pos": p, "rot": r, "mask": mask & d_mask,
-                "initial_pose": r[:, 0].unflatten(-1, (3, 3))}
+        out = {"x": torch.stack([norm.x for _, _, norm in sensors]), "pos": p, "rot": r,
+               "mask": mask & d_mask, "initial_pose": r[:, 0].unflatten(-1, (3, 3))}
+        if self.root is not None:   # the peer's root sensor, from the same synthesised IMUs
+            out["root"] = torch.stack([root_sensor(ori, acc) for ori, acc, _ in sensors])
+        return out
 
     def _frames(self, seq: Tensor, off: Tensor, window: int) -> tuple[Tensor, Tensor]:
         """Flat frame indices (n, window) of windows at ``off`` (held at the last frame past
