@@ -231,3 +231,28 @@ def test_bench_train_times_both_precisions():
     out = json.loads(r.stdout)
     assert set(out["median_s"]) == {"float32", "bfloat16"} and min(out["median_s"].values()) > 0
     assert out["speedup_bf16"] > 0 and out["machine"]["torch_threads"] == 1
+
+
+def test_the_table_script_trains_every_stage_resumably_and_summarises(dataset, tmp_path):
+    """``examples/train_table.sh`` (the card's same-budget table): stage 1 then the shipped
+    model's fine-tunes, each from the previous stage, for FIP and the peer; evaluated and
+    summarised; run again, it trains nothing more."""
+    out = tmp_path / "table"
+    env = dict(os.environ, ROWS="none transpose", FINETUNE="2", DATA=str(dataset),
+               TEST=f"--data {dataset} --split test", OMP_NUM_THREADS="1")
+    cmd = ["bash", "examples/train_table.sh", str(out), "0", "0.01"]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for row in ("none", "transpose"):
+        _, cfg, extra = load_checkpoint(out / f"{row}-s0-w1200.pt")   # the second fine-tune
+        assert cfg["init"] == str(out / f"{row}-s0-speed.pt") and cfg["window"] == 1200
+        assert cfg["arch"] == ("fip" if row == "none" else "transpose") and extra["training"]["step"] == 1
+        assert tuple(load_checkpoint(out / f"{row}-s0-speed.pt")[1]["speed_range"]) == (0.8, 1.25)
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == {f"{row} {s}" for row in ("none", "transpose")
+                            for s in ("test-n1", "test-n4", "val-n1")}
+    assert all(0 < v["SIP"][0] < 180 and v["SIP"][2] == 1 for v in summary.values())
+    stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("*.pt")}
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.pt")} == stamps
