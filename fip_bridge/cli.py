@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import pkgutil
 import sys
 from pathlib import Path
@@ -45,8 +46,11 @@ def _cmd_bodies_build(args) -> int:
 
 def _cmd_motion_check(args) -> int:
     from .train.fidelity import check_sources
+    if args.write_map and os.path.exists(args.write_map):
+        print(f"motion check: {args.write_map} exists; not overwriting it", file=sys.stderr)
+        return 2
     report = check_sources(args.source or _default_sources(), joint_map=args.joint_map,
-                           limit=args.limit)
+                           limit=args.limit, write_map=args.write_map)
     print(json.dumps(report, indent=2) if args.json else report["text"])
     return 0
 
@@ -100,6 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--source", nargs="+")
     mc.add_argument("--joint-map")
     mc.add_argument("--limit", type=int, help="clips per corpus")
+    mc.add_argument("--write-map", metavar="FILE", help="save the joint map the first clip used "
+                    "(for a rig no built-in map knows: the one guessed from its joint names) "
+                    "as JSON, to check and pass back with --joint-map")
     mc.add_argument("--json", action="store_true")
     mc.set_defaults(func=_cmd_motion_check)
 

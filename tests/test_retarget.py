@@ -86,8 +86,11 @@ def test_joint_map_errors_are_clear(tmp_path):
     with pytest.raises(ValueError, match="lacks SMPL joints"):
         JointMap.load(tmp_path / "bad.json")
     write_smpl_bvh(tmp_path / "a.bvh", smpl_motion(10), fps=60)
-    src = load_bvh(tmp_path / "a.bvh")
-    with pytest.raises(KeyError, match="no built-in joint map fits"):
+    src = load_bvh(tmp_path / "a.bvh")   # SMPL's own joint names: no built-in map, guessed
+    clip, fid = retarget(src)
+    assert clip.meta["joint_map"] == "auto" and fid["pos_mean_m"] < 1e-4
+    src.joint_names = [f"bone{i}" for i in range(len(src.joint_names))]
+    with pytest.raises(KeyError, match="cannot tell which of its joints"):
         retarget(src)
 
 

@@ -45,18 +45,21 @@ _CORPUS_MAP = {"bandai-1": "bandai", "bandai-2": "bandai", "cmu-dance": "cmu-bvh
 class JointMap:
     name: str
     joints: dict            # SMPL joint name -> "src", "src/end", {"between": [a, b], "t": x}, None
-    rest: object = "zero"   # "zero" or {"frame": k}
+    rest: object = "zero"   # "zero", "auto" (automap: upright zero pose or frame), {"frame": k}
     description: str = ""
 
     @classmethod
     def load(cls, path: str | Path) -> "JointMap":
-        raw = json.loads(Path(path).read_text())
+        return cls.from_dict(json.loads(Path(path).read_text()), str(path), Path(path).stem)
+
+    @classmethod
+    def from_dict(cls, raw: dict, where: str, name: str = "custom") -> "JointMap":
         missing = [n for n in J.JOINT_NAMES if n not in raw.get("joints", {})]
         if missing:
-            raise ValueError(f"{path}: joint map lacks SMPL joints {missing}")
+            raise ValueError(f"{where}: joint map lacks SMPL joints {missing}")
         if raw["joints"].get("pelvis") in (None, ""):
-            raise ValueError(f"{path}: the pelvis must map to a source joint")
-        return cls(raw.get("name", Path(path).stem), raw["joints"], raw.get("rest", "zero"),
+            raise ValueError(f"{where}: the pelvis must map to a source joint")
+        return cls(raw.get("name", name), raw["joints"], raw.get("rest", "zero"),
                    raw.get("description", ""))
 
     @classmethod
@@ -71,7 +74,8 @@ class JointMap:
     @classmethod
     def for_source(cls, src: SourceMotion) -> "JointMap":
         """The corpus's built-in map, or else the first built-in map whose names the source
-        has (one CMU BVH subject was converted with the ASF's bone names)."""
+        has (one CMU BVH subject was converted with the ASF's bone names), or else one
+        guessed from its joint names and tree (``automap``)."""
         names = [p.stem for p in sorted((Path(__file__).parent / "maps").glob("*.json"))]
         corpus = _CORPUS_MAP.get(src.meta.get("corpus", ""), src.meta.get("corpus", ""))
         have = set(src.joint_names)
@@ -79,8 +83,8 @@ class JointMap:
             jmap = cls.builtin(name)
             if all(_fits(spec, have) for spec in jmap.joints.values()):
                 return jmap
-        raise KeyError(f"{src.path}: no built-in joint map fits its joints "
-                       f"({', '.join(src.joint_names[:8])}, ...); pass --joint-map FILE")
+        from .automap import guess_map
+        return cls.from_dict(guess_map(src), src.path)
 
 
 def _fits(spec, have: set[str]) -> bool:
@@ -197,7 +201,9 @@ def retarget(src: SourceMotion, jmap: JointMap | None = None) -> tuple[Retargete
     zero = _source_fk(torch.eye(3, dtype=torch.float64).expand(1, len(src.parents), 3, 3),
                       torch.as_tensor(src.offsets, dtype=torch.float64)[None], src.parents)
     fixed = isinstance(jmap.rest, dict) and "rotations" in jmap.rest  # fixed for the rig
-    if fixed or jmap.rest == "zero":
+    if jmap.rest == "auto":
+        glob_s, pos_s, ref_glob, ref_pos = _auto_reference(res, glob_s, pos_s, zero)
+    elif fixed or jmap.rest == "zero":
         ref_glob, ref_pos = zero
     else:  # one frame of the clip
         ref_glob, ref_pos = _frame(glob_s, pos_s, jmap.rest["frame"])
@@ -234,6 +240,29 @@ def retarget(src: SourceMotion, jmap: JointMap | None = None) -> tuple[Retargete
     out = Retargeted(src.name, local.float(), pos_t[:, 0].float(), rest.float(), src.fps,
                      dict(src.meta, joint_map=jmap.name))
     return out, fidelity(out, pos_t)
+
+
+def _auto_reference(res: _Resolver, glob: Tensor, pos: Tensor, zero) -> tuple[Tensor, ...]:
+    """rest "auto": the motion turned so that the body's up is +Y (Z-up files too), and the
+    reference pose: the zero pose if it stands upright (legs down, spine up), else the
+    clip's most upright frame (rigs whose zero pose is no pose, e.g. bones along local X)."""
+    smpl = res.positions(glob, pos)
+    up = (smpl[:, 15] - smpl[:, 0]).mean(0)          # pelvis -> head, over the clip
+    axes = torch.cat((torch.eye(3), -torch.eye(3))).double()
+    w = R.rotation_between(axes[int((axes @ up).argmax())], _UP)
+    glob, pos = w @ glob, pos @ w.T
+    zero = (w @ zero[0], zero[1] @ w.T)
+
+    def upright(p: Tensor) -> Tensor:   # (T, 24, 3) -> (T,) the worst of legs and spine
+        unit = lambda v: v / v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        legs = unit(p[:, [7, 8]] - p[:, [1, 2]]) @ -_UP
+        return torch.minimum(legs.amin(-1), unit(p[:, 12] - p[:, 0]) @ _UP)
+    if float(upright(res.positions(*zero))[0]) > 0.9:
+        return glob, pos, zero[0], zero[1]
+    p = res.positions(glob, pos)   # standing straight, then arms hanging (as Bandai's frame)
+    arms = (p[:, [20, 21]] - p[:, [16, 17]]) / (p[:, [20, 21]] - p[:, [16, 17]]).norm(dim=-1, keepdim=True)
+    k = int((upright(p) + 0.25 * (arms @ -_UP).mean(-1)).argmax())
+    return (glob, pos, *_frame(glob, pos, k))
 
 
 def _frame(glob: Tensor, pos: Tensor, k: int) -> tuple[Tensor, Tensor]:

@@ -7,7 +7,9 @@ bone directions; the report gives mean and max per corpus, and the subjects' mea
 
 from __future__ import annotations
 
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -16,7 +18,10 @@ from ..motion.files import load_motions
 from ..motion.retarget import JointMap, retarget
 
 
-def check_sources(sources, joint_map: str | None = None, limit: int | None = None) -> dict:
+def check_sources(sources, joint_map: str | None = None, limit: int | None = None,
+                  write_map: str | None = None) -> dict:
+    """Fidelity per corpus; ``write_map``: save the joint map the first clip used (a rig's
+    guessed one, ``motion.automap``, to check and edit by hand) as JSON."""
     jmap = JointMap.load(joint_map) if joint_map else None
     per: dict[str, dict] = {}
     skipped: list[str] = []
@@ -24,11 +29,20 @@ def check_sources(sources, joint_map: str | None = None, limit: int | None = Non
     for src in load_motions([str(s) for s in sources],
                             on_error=lambda p, e: skipped.append(str(e))):
         corpus = src.meta.get("corpus", "custom")
+        if limit and per.get(corpus, {}).get("clips", 0) >= limit:
+            continue
+        try:
+            used = jmap or JointMap.for_source(src)
+            clip, fid = retarget(src, used)
+        except (KeyError, ValueError) as e:   # no map fits, or a map that names absent joints
+            skipped.append(str(e).strip("'\""))
+            continue
         c = per.setdefault(corpus, {"clips": 0, "frames": 0, "pos": [], "pos_max": 0.0,
                                     "dir": [], "dir_max": 0.0, "subjects": {}})
-        if limit and c["clips"] >= limit:
-            continue
-        clip, fid = retarget(src, jmap)
+        if write_map and not Path(write_map).exists():
+            Path(write_map).write_text(json.dumps({"name": used.name, "description": used.description,
+                                                   "rest": used.rest, "joints": used.joints}, indent=1))
+        c.setdefault("maps", set()).add(used.name)
         n = clip.local_rot.shape[0]
         c["clips"] += 1
         c["frames"] += n
@@ -46,11 +60,13 @@ def check_sources(sources, joint_map: str | None = None, limit: int | None = Non
         w = lambda xs: float(np.average([x for x, _ in xs], weights=[n for _, n in xs]))
         r = {"clips": c["clips"], "frames": c["frames"], "pos_mean_mm": w(c["pos"]) * 1000,
              "pos_max_mm": c["pos_max"] * 1000, "dir_mean_deg": w(c["dir"]),
-             "dir_max_deg": c["dir_max"], "subject_height_arm_leg_m": c["subjects"]}
+             "dir_max_deg": c["dir_max"], "joint_maps": sorted(c.get("maps", ())),
+             "subject_height_arm_leg_m": c["subjects"]}
         report["corpora"][corpus] = r
         lines.append(f"{corpus:11s} {r['clips']:5d} clips {r['frames']:8d} frames  position "
                      f"mean {r['pos_mean_mm']:.4f} mm max {r['pos_max_mm']:.4f} mm  bone direction "
-                     f"mean {r['dir_mean_deg']:.4f} deg max {r['dir_max_deg']:.4f} deg")
+                     f"mean {r['dir_mean_deg']:.4f} deg max {r['dir_max_deg']:.4f} deg  joint "
+                     f"map {', '.join(r['joint_maps']) or '-'}")
     if skipped:
         lines.append(f"skipped {len(skipped)}: " + "; ".join(skipped))
     report["text"] = "\n".join(lines)
