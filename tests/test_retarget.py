@@ -133,3 +133,17 @@ def test_bandai_knees_bend_about_the_tpose_hinge_axis():
             continue
         axis = (aa[bent] / aa[bent].norm(dim=-1, keepdim=True)).mean(0)
         assert abs(axis[0]) > 0.9, (src.name, axis)
+
+
+@needs_mocap
+@pytest.mark.parametrize("archive", ["cmu-bvh", "cmu-asfamc", "bandai-1", "cmu-dance", "reactidle"])
+def test_no_builtin_map_leaves_a_joints_turn_undetermined(archive):
+    """A joint whose children all sit at one point has no fitted turn about them: it jumps
+    from frame to frame (ReActIdle's chest did, ~70 deg a frame, before its collars moved)."""
+    src = next(iter(load_motions([MOCAP / f"{archive}.tar.xz"])))
+    clip, _ = retarget(src)
+    g = local_to_global(clip.local_rot.double(), J.PARENTS)
+    rel = g[1:].transpose(-1, -2) @ g[:-1]
+    step = torch.rad2deg(torch.acos(((rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)))
+    worst = step.median(0).values.max()
+    assert worst < 5.0, (archive, J.JOINT_NAMES[int(step.median(0).values.argmax())], float(worst))
