@@ -18,7 +18,8 @@ import torch
 from fip_bridge.body.joints import JOINT_INDEX, MIRROR_JOINTS
 from fip_bridge.motion.files import guess_meta
 from fip_bridge.motion.retarget import Retargeted
-from fip_bridge.train.dataset import HOLDOUT, assign_splits, mirror_clip, subject_key
+from fip_bridge.train.dataset import (HOLDOUT, TRAINED, assign_splits, in_split, mirror_clip,
+                                      subject_key)
 from fip_bridge.train.shards import iter_sequences, read_manifest
 from fip_bridge.train.windows import WindowData, parse_weights
 
@@ -58,6 +59,16 @@ def test_no_performer_of_the_real_corpus_is_in_two_splits():
     for fam in ("cmu", "bandai", "reactidle"):
         got = {split[g] for g in clips_of if g.startswith(fam + ":")}
         assert {"train", "test"} <= got, (fam, got)
+    # the shipped model's training groups are exactly this split's train groups
+    assert TRAINED == {g for g in clips_of if split[g] == "train"}
+    for g in clips_of:
+        assert [sp for sp in ("train", "val", "test") if in_split(g, sp)] == [split[g]], g
+
+
+def test_people_the_corpus_never_had_count_as_test():
+    assert in_split("cmu:05", "test") and in_split("reactidle:099", "test")
+    assert not in_split("cmu:05", "train") and not in_split("cmu:05", "val")
+    assert not in_split("cmu:02", "test") and not in_split("cmu:10", "test")
 
 
 def test_new_archives_name_their_performers():
@@ -194,3 +205,19 @@ def test_evaluate_held_out_performers_only():
     got = json.loads(r.stdout)
     assert 0 < got["sequences"] < 14 and got["evaluation_set"]["acc_smoothing"] == 1
     assert got["per_sequence_mean"]["SIP"] > 0 and np.isfinite(got["Pos"])
+
+
+@pytest.mark.skipif(not (MOCAP / "cmu-bvh.tar.xz").is_file(), reason="open corpus missing")
+def test_evaluate_test_performers_keeps_subjects_the_corpus_never_had(tmp_path):
+    """A CMU subject outside the corpus (as the hidden 05-07) is unseen, so ``--performers
+    test`` keeps it; a training subject's take is left out."""
+    with tarfile.open(MOCAP / "cmu-bvh.tar.xz") as t:
+        text = t.extractfile("cmu-bvh/09/09_03.bvh").read()
+    (tmp_path / "09_03.bvh").write_bytes(text)   # subject 09: trained on
+    (tmp_path / "77_01.bvh").write_bytes(text)   # "subject 77": never in the corpus
+    r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", "evaluate", "--checkpoint",
+                        "default", "--source", str(tmp_path), "--performers", "test", "--json",
+                        "--quiet", "--threads", "1", "--runner", "onnx"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout)["sequences"] == 1

@@ -48,8 +48,9 @@ def register(sub) -> None:
     p.add_argument("--own-only", action="store_true", help="with --data: only the clips as "
                    "captured (the subject's own skeleton, not mirrored)")
     p.add_argument("--performers", choices=("train", "val", "test"), help="with --source: "
-                   "only the performers the dataset builder puts in this split (e.g. test: "
-                   "people the shipped model never trained on)")
+                   "only the performers in this split for the shipped model (test: the "
+                   "held-out people and anyone the training corpus never had, e.g. other "
+                   "CMU subjects)")
     p.add_argument("--average-shape", action="store_true", help="feed the body table's mean "
                    "measurements (per sex) instead of each performer's (the paper's ablation)")
     p.add_argument("--smpl-model", help="an SMPL model file (.npz or .pkl) for AMASS motion "

@@ -46,6 +46,30 @@ HOLDOUT = {
     "test": ("cmu:03", "cmu:14", "cmu:salsa", "reactidle:001", "reactidle:007", "reactidle:012"),
     "val": ("cmu:10", "cmu:16", "reactidle:004", "reactidle:009"),
 }
+# The shipped model's split of the open corpus beyond HOLDOUT (checked against the builder's
+# split by tests/test_honest_data.py): the groups it trained on, and Bandai's styles held out
+# by fraction. ``evaluate --performers test`` thereby also keeps people the corpus never had
+# (CMU subjects 05-07 left it on 2026-12-15: they are part of a hidden set).
+TRAINED = frozenset({
+    *(f"bandai:{s}" for s in ("active", "angry", "chimpira", "elderly", "feminine", "happy",
+                               "masculine", "masculinity", "musical", "normal", "not-confident",
+                               "proud", "sad", "tired")),
+    *(f"cmu:{s}" for s in ("02", "08", "09", "12", "13", "indian", "martial")),
+    *(f"reactidle:{s}" for s in ("000", "002", "003", "008", "010", "011", "013", "014", "015")),
+})
+HELD_BY_FRACTION = {"bandai:exhausted": "val", **{f"bandai:{s}": "test" for s in (
+    "childish", "giant", "old", "youthful")}}
+
+
+def in_split(group: str, split: str) -> bool:
+    """Is performer ``group`` in ``split`` for the shipped model? A group the corpus never
+    had (in none of the tables above) was never trained on, so it counts as test."""
+    if group in TRAINED:
+        return split == "train"
+    for sp in ("val", "test"):
+        if group in HOLDOUT[sp] or HELD_BY_FRACTION.get(group) == sp:
+            return split == sp
+    return split == "test"
 
 
 def family(corpus: str) -> str:

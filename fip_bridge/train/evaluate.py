@@ -87,13 +87,13 @@ def source_sequences(sources, seed: int = 0, joint_map: str | None = None,
     """Evaluation sequences from motion files (BVH/ASF/AMC, AMASS ``.npz``, DIP ``.pkl``;
     files, folders, archives), each on its subject's own skeleton with the seeded
     corruption model and acceleration stencil ``acc_smoothing``. ``performers`` ("test",
-    "val", "train") keeps only the clips of performers the dataset builder puts in that
-    split (``dataset.HOLDOUT``). A file that fails calls ``on_error(path, exception)``
+    "val", "train") keeps only the clips of performers in that split for the shipped model
+    (``dataset.in_split``: test also takes people the corpus never had). A file that fails calls ``on_error(path, exception)``
     (default: raise); at most ``limit`` sequences."""
     from ..body.smpl import SmplModel
     from ..motion.amass import is_amass, load_amass
     from ..motion.files import load_motions
-    from .dataset import HOLDOUT, ClipProcessor, subject_key
+    from .dataset import ClipProcessor, in_split, subject_key
     from .dip import load_dip
     amass, dip, other = [], [], []
     for s in map(Path, sources):
@@ -108,10 +108,7 @@ def source_sequences(sources, seed: int = 0, joint_map: str | None = None,
         raise ValueError("AMASS .npz sources need an SMPL model file (--smpl-model)")
     proc = ClipProcessor(0, seed, joint_map, acc_smoothing=(acc_smoothing,))
     on_error = on_error or _raise
-    held = {g for gs in HOLDOUT.values() for g in gs}
-    wanted = lambda meta: performers is None or (
-        subject_key(meta) in HOLDOUT.get(performers, ()) if performers != "train"
-        else subject_key(meta) not in held)
+    wanted = lambda meta: performers is None or in_split(subject_key(meta), performers)
 
     def makers():
         for f in amass:
