@@ -10,46 +10,33 @@ so a recording replays exactly (``offline.run_offline``). ``engine.profile`` tim
 stage; with ``FIP_BRIDGE_PROFILE=FILE`` the server writes it there every second
 (``bench server`` reads it).
 
-Each WebSocket client has a bounded queue (``clients.Client``): frames beyond
-``ServerConfig.queue`` drop the oldest, ``performers``/``status`` coalesce, replies are
-capped; a client that takes nothing off it for ``STALL_S`` is disconnected, so a slow client
-loses frames and never delays the others. Client messages are capped at 64 KiB (websockets
-closes with 1009 beyond) and by a per-client message and byte rate (an error, then close
-1008); the loop takes one message per turn, so a flood cannot hold it. At the handshake: the
-``Origin`` policy (HTTP 403: no Origin, the server's own pages and ``allow_origins`` only, so
-a web page cannot drive the server), the token when set (401), the number of clients (503).
-The browser viewer is served on the same port.
+The WebSocket endpoint (handshake policy, client messages, per-client budgets) is
+``websocket.WebSocketEndpoint``; inputs and outputs are ``wiring.InputsOutputs``.
 """
 
 from __future__ import annotations
 
 import asyncio
-import hmac
 import logging
 import os
 import time
 from collections import deque
 from pathlib import Path
-from urllib.parse import parse_qs, urlsplit
 
 from websockets.asyncio.server import serve
-from websockets.exceptions import ConnectionClosed
 
 from ..outputs import protocol as proto
 from ..outputs.frame_codec import FrameEncoder, finish
 from .calibration_files import CalibrationFiles
-from .clients import (BYTE_RATE, COMMAND_RATE, MSG_RATE, SERVER_COMMAND_BURST,
-                      SERVER_COMMAND_RATE, STALL_S, Budget, Client, RateLog, origin_allowed,
-                      route_pythonosc_logs, viewer_response)
+from .clients import (SERVER_COMMAND_BURST, SERVER_COMMAND_RATE, STALL_S, Budget, Client,
+                      RateLog, route_pythonosc_logs)
 from .config import ServerConfig
 from .engine import Engine, EngineError
 from .events import Calibrated, CalibrationProgress, PerformersChanged
+from .websocket import MAX_MESSAGE, WebSocketEndpoint
 from .wiring import InputsOutputs, input_spec  # noqa: F401  (input_spec: importable here)
 
 log = logging.getLogger("fip_bridge.server")
-MAX_CLIENTS = 64
-MAX_MESSAGE = proto.MAX_CLIENT_MESSAGE
-WS_PATH = "/ws"
 WRITE_LIMIT = 16 * 1024
 WARM_LEAD_S = 0.004   # keep_warm runs this long before a frame: the loop's timers wake up to ~1.5 ms late
 # keep_warm pays for one or two performers only: a one-row frame reads each weight once, so a
@@ -58,9 +45,9 @@ WARM_LEAD_S = 0.004   # keep_warm runs this long before a frame: the loop's time
 WARM_MAX_PERFORMERS = 2
 
 
-class Server(InputsOutputs):
-    """The frame loop, the WebSocket endpoint and commands; inputs and outputs are wired in
-    ``wiring.InputsOutputs``."""
+class Server(InputsOutputs, WebSocketEndpoint):
+    """The frame loop and commands; the WebSocket endpoint is ``websocket.WebSocketEndpoint``,
+    inputs and outputs are wired in ``wiring.InputsOutputs``."""
 
     def __init__(self, cfg: ServerConfig, stream, recording: str | Path | None = None,
                  clock=time.monotonic, calibration_dir: str | Path | None = None):
@@ -294,91 +281,6 @@ class Server(InputsOutputs):
                 for c in wanted:
                     if c.wants(st["performer"]):
                         c.put(msg, key=("status", st["performer"]))
-
-    # -- WebSocket -------------------------------------------------------------------------
-
-    def _process_request(self, connection, request):
-        try:
-            url = urlsplit(request.path)
-        except ValueError:  # e.g. "//[x": not a URL we serve
-            self.stats["refused"] += 1
-            return connection.respond(400, "bad request target\n")
-        if url.path != WS_PATH:
-            return viewer_response(request.path)
-        if not origin_allowed(request.headers, self.cfg.host, self.port, self.cfg.allow_origins):
-            self.stats["refused"] += 1
-            self.stats["refused_origin"] += 1
-            self._ratelog("origin", "refused a WebSocket from origin %r (allow it with "
-                          "--allow-origin)", request.headers.get("Origin"))
-            return connection.respond(403, "this origin may not connect; see --allow-origin\n")
-        if self.cfg.token is not None:
-            got = parse_qs(url.query).get("token", [""])[0]
-            if not hmac.compare_digest(got.encode(), self.cfg.token.encode()):
-                self.stats["refused"] += 1
-                return connection.respond(401, "a valid ?token= is required\n")
-        if len(self.clients) >= MAX_CLIENTS:
-            self.stats["refused"] += 1
-            return connection.respond(503, "too many clients\n")
-        return None
-
-    async def _handler(self, ws) -> None:
-        client = Client(ws, self.cfg.queue, self.clock)
-        client.limit_send_buffer()
-        self.clients.add(client)
-        self.stats["clients_total"] += 1
-        client.put(proto.encode_hello(self.engine.infos(), self.cfg.fps), key="hello")
-        pump = asyncio.create_task(client.pump(self._frame_written))
-        try:
-            async for msg in ws:
-                if not client.admit(len(msg), self.clock()):
-                    await self._over_budget(client, pump)
-                    break
-                if not self._on_message(client, msg):
-                    await self._over_budget(client, pump)
-                    break
-                if pump.done():
-                    break
-                await asyncio.sleep(0)  # one message per loop turn: a flood cannot hold the loop
-        except ConnectionClosed:
-            pass
-        finally:
-            self.clients.discard(client)
-            pump.cancel()
-            await asyncio.gather(pump, return_exceptions=True)
-
-    async def _over_budget(self, client: Client, pump: asyncio.Task) -> None:
-        self.stats["rate_limited"] += 1
-        self._ratelog("rate", "closing a client over its budget (%g msg/s, %g KiB/s, %g "
-                      "commands/s)", MSG_RATE, BYTE_RATE / 1024, COMMAND_RATE)
-        await client.close_over_budget(pump)
-
-    def _on_message(self, client: Client, data) -> bool:
-        """Handle one client message; False: the client is past its command budget. State
-        changes (calibrate, yaw reset, measurements, assign) cost milliseconds each, so they
-        have their own budgets, per client and for the whole server."""
-        try:
-            cmd = proto.decode_client(data)
-        except proto.ProtocolError as e:
-            self.stats["bad_messages"] += 1
-            client.put(proto.encode_error(e.code, e.message, e.id))
-            return True
-        if isinstance(cmd, proto.Subscribe):
-            client.performers, client.convention = cmd.performers, cmd.convention
-            client.status, client.positions = cmd.status, cmd.positions
-            client.put(proto.encode_ack(cmd.id, "subscribe"))
-        elif isinstance(cmd, proto.Ping):
-            client.put(proto.encode_pong(cmd.t_us, int(self.clock() * 1e6)))
-        elif not client.commands.take(1.0, self.clock()):
-            return False                         # past its command budget: closed
-        elif not self._commands.take(1.0, self.clock()):
-            self.stats["busy_commands"] += 1     # many clients at once: refuse, stay open
-            client.put(proto.encode_error("rate_limited", "the server is applying too many "
-                                          "commands; try again in a moment", cmd.id))
-        elif isinstance(cmd, proto.Assign):
-            self._assign_request(client, cmd)   # wiring.py: interactive site assignment
-        else:
-            self._apply(cmd, client)
-        return True
 
     def _apply(self, cmd, client: Client | None) -> None:
         now = self.clock()
