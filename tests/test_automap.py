@@ -100,8 +100,8 @@ def test_a_rig_whose_zero_pose_is_no_pose_takes_a_standing_frame():
     the body's upright frame, and the result still reproduces the source's joints."""
     from fip_bridge.motion.files import load_motions
     src = next(iter(load_motions([MOCAP / "bandai-1.tar.xz"])))
-    names = {"Chest": "Spine1", **{f"{a}_{s}": f"{side}{b}" for s, side in (("L", "Left"), ("R", "Right"))
-             for a, b in (("Shoulder", "Shoulder"), ("UpperArm", "Arm"), ("LowerArm", "ForeArm"),
+    names = {"Chest": "Spine1", **{f"{a}_{s}": f"{side}{b}"
+             for s, side in (("L", "Left"), ("R", "Right")) for a, b in (("Shoulder", "Shoulder"), ("UpperArm", "Arm"), ("LowerArm", "ForeArm"),
                           ("Hand", "Hand"), ("UpperLeg", "UpLeg"), ("LowerLeg", "Leg"),
                           ("Foot", "Foot"), ("Toes", "ToeBase"))}}
     src.joint_names = [names.get(n, n) for n in src.joint_names]
@@ -149,7 +149,8 @@ Frame Time: 0.0166667
     f.write_text(bvh)
     r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", "motion", "check", "--source",
                         str(f)], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0 and "skipped 1" in r.stdout and "L_ankle" in r.stdout, r.stdout + r.stderr
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "skipped 1" in r.stdout and "L_ankle" in r.stdout, r.stdout
 
 
 @needs_mocap

@@ -8,7 +8,7 @@ is the wrist's parent, the shoulder the elbow's, the knee the ankle's, the hip t
 the spine joints are spread over the chain from the pelvis to the neck. Twist, roll, end
 and helper joints never carry an SMPL joint.
 
-The rest pose is ``"auto"`` (``retarget.reference_pose``): the rig's zero pose if it stands
+The rest pose is ``"auto"`` (``retarget._auto_reference``): the rig's zero pose if it stands
 upright, else the clip's most upright frame, with the heading removed and the up axis found
 from the body (Y-up or Z-up files alike). ``fip-bridge motion check --source F`` reports how
 faithfully such a clip retargets; ``--write-map`` saves the guessed map to edit by hand.
@@ -88,7 +88,8 @@ class _Tree:
         (and below ``under``)."""
         for word in PARTS[part]:
             for j, (s, w) in enumerate(self.parts):
-                if w == word and s == side and (under is None or j != under and self.descends(j, under)):
+                below = under is None or (j != under and self.descends(j, under))
+                if w == word and s == side and below:
                     return j
         return None
 
@@ -158,7 +159,8 @@ def guess_map(src: SourceMotion) -> dict:
     while pelvis >= 0 and not all(t.descends(x, pelvis) for x in (top, *hips)):
         pelvis = t.parents[pelvis]   # legs and spine part below the named pelvis (CC rigs)
     if pelvis < 0:
-        raise KeyError(f"{src.path}: its legs and spine do not meet in one joint; pass --joint-map FILE")
+        raise KeyError(f"{src.path}: its legs and spine do not meet in one joint; pass "
+                       "--joint-map FILE")
     chain = [x for x in t.path(pelvis, top) if t.parts[x][0] is None]
     j.update(pelvis=nm(pelvis), head=nm(head), **_spine(list(chain), pelvis, top, t))
     j["neck"] = nm(neck) if neck is not None else {
@@ -201,4 +203,5 @@ def _spine(chain: list[int], pelvis: int, top: int, t: "_Tree") -> dict:
         return {"spine1": {"between": [lo, hi], "t": 0.45},
                 "spine2": {"between": [lo, hi], "t": 0.8}, "spine3": hi}
     lo, hi = nm(low), nm(top)   # no spine joint: SMPL's proportions along pelvis -> neck
-    return {f"spine{k}": {"between": [lo, hi], "t": f} for k, f in ((1, 0.16), (2, 0.29), (3, 0.66))}
+    return {f"spine{k}": {"between": [lo, hi], "t": f}
+            for k, f in ((1, 0.16), (2, 0.29), (3, 0.66))}

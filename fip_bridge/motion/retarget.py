@@ -260,7 +260,8 @@ def _auto_reference(res: _Resolver, glob: Tensor, pos: Tensor, zero) -> tuple[Te
     if float(upright(res.positions(*zero))[0]) > 0.9:
         return glob, pos, zero[0], zero[1]
     p = res.positions(glob, pos)   # standing straight, then arms hanging (as Bandai's frame)
-    arms = (p[:, [20, 21]] - p[:, [16, 17]]) / (p[:, [20, 21]] - p[:, [16, 17]]).norm(dim=-1, keepdim=True)
+    arms = p[:, [20, 21]] - p[:, [16, 17]]
+    arms = arms / arms.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     k = int((upright(p) + 0.25 * (arms @ -_UP).mean(-1)).argmax())
     return (glob, pos, *_frame(glob, pos, k))
 

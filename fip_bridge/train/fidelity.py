@@ -40,8 +40,9 @@ def check_sources(sources, joint_map: str | None = None, limit: int | None = Non
         c = per.setdefault(corpus, {"clips": 0, "frames": 0, "pos": [], "pos_max": 0.0,
                                     "dir": [], "dir_max": 0.0, "subjects": {}})
         if write_map and not Path(write_map).exists():
-            Path(write_map).write_text(json.dumps({"name": used.name, "description": used.description,
-                                                   "rest": used.rest, "joints": used.joints}, indent=1))
+            Path(write_map).write_text(json.dumps(
+                {"name": used.name, "description": used.description, "rest": used.rest,
+                 "joints": used.joints}, indent=1))
         c.setdefault("maps", set()).add(used.name)
         n = clip.local_rot.shape[0]
         c["clips"] += 1
