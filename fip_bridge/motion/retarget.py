@@ -201,8 +201,9 @@ def retarget(src: SourceMotion, jmap: JointMap | None = None) -> tuple[Retargete
     zero = _source_fk(torch.eye(3, dtype=torch.float64).expand(1, len(src.parents), 3, 3),
                       torch.as_tensor(src.offsets, dtype=torch.float64)[None], src.parents)
     fixed = isinstance(jmap.rest, dict) and "rotations" in jmap.rest  # fixed for the rig
+    arm_frames: list = []
     if jmap.rest == "auto":
-        glob_s, pos_s, ref_glob, ref_pos = _auto_reference(res, glob_s, pos_s, zero)
+        glob_s, pos_s, ref_glob, ref_pos, arm_frames = _auto_reference(res, glob_s, pos_s, zero)
     elif fixed or jmap.rest == "zero":
         ref_glob, ref_pos = zero
     else:  # one frame of the clip
@@ -212,6 +213,11 @@ def retarget(src: SourceMotion, jmap: JointMap | None = None) -> tuple[Retargete
         a = R.quat_to_matrix(torch.tensor(jmap.rest["rotations"], dtype=torch.float64))
     else:
         a = _tpose_frames(ref_smpl, ref_glob[0, rs], canon, none, jmap.rest != "zero")
+    for arm, k in arm_frames:
+        # each arm's twist from the frame it hangs straightest in (a bent arm's swing into
+        # the T-pose would turn it about the bone by up to 180 deg)
+        g, p = _frame(glob_s, pos_s, k)
+        a[arm] = _tpose_frames(res.positions(g, p)[0], g[0, rs], canon, none, True)[arm]
     leg = lambda p: (p[4] - p[1]).norm() + (p[7] - p[4]).norm()
     scale = float(leg(ref_smpl) / leg(canon))  # subject / canonical size, for unmapped leaves
     # the subject's rest skeleton: its reference-pose bones, carried into the T-pose by A
@@ -243,9 +249,10 @@ def retarget(src: SourceMotion, jmap: JointMap | None = None) -> tuple[Retargete
 
 
 def _auto_reference(res: _Resolver, glob: Tensor, pos: Tensor, zero) -> tuple[Tensor, ...]:
-    """rest "auto": the motion turned so that the body's up is +Y (Z-up files too), and the
+    """rest "auto": the motion turned so that the body's up is +Y (Z-up files too), the
     reference pose: the zero pose if it stands upright (legs down, spine up), else the
-    clip's most upright frame (rigs whose zero pose is no pose, e.g. bones along local X)."""
+    clip's most upright frame (rigs whose zero pose is no pose, e.g. bones along local X),
+    and in that case, per arm, its joints and the frame where it hangs straightest."""
     smpl = res.positions(glob, pos)
     up = (smpl[:, 15] - smpl[:, 0]).mean(0)          # pelvis -> head, over the clip
     axes = torch.cat((torch.eye(3), -torch.eye(3))).double()
@@ -258,12 +265,15 @@ def _auto_reference(res: _Resolver, glob: Tensor, pos: Tensor, zero) -> tuple[Te
         legs = unit(p[:, [7, 8]] - p[:, [1, 2]]) @ -_UP
         return torch.minimum(legs.amin(-1), unit(p[:, 12] - p[:, 0]) @ _UP)
     if float(upright(res.positions(*zero))[0]) > 0.9:
-        return glob, pos, zero[0], zero[1]
-    p = res.positions(glob, pos)   # standing straight, then arms hanging (as Bandai's frame)
-    arms = p[:, [20, 21]] - p[:, [16, 17]]
-    arms = arms / arms.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-    k = int((upright(p) + 0.25 * (arms @ -_UP).mean(-1)).argmax())
-    return (glob, pos, *_frame(glob, pos, k))
+        return glob, pos, zero[0], zero[1], []
+    p = res.positions(glob, pos)
+    unit = lambda v: v / v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    arms = []
+    for side in "LR":   # upper arm and forearm hanging straight down
+        sh, el, wr = (J.JOINT_INDEX[f"{side}_{n}"] for n in ("shoulder", "elbow", "wrist"))
+        hang = unit(p[:, el] - p[:, sh]) @ -_UP + unit(p[:, wr] - p[:, el]) @ -_UP
+        arms.append(([sh, el, wr, J.JOINT_INDEX[f"{side}_hand"]], int(hang.argmax())))
+    return (glob, pos, *_frame(glob, pos, int(upright(p).argmax())), arms)
 
 
 def _frame(glob: Tensor, pos: Tensor, k: int) -> tuple[Tensor, Tensor]:
