@@ -54,6 +54,8 @@ else
     GPUS=1
     THREADS=${THREADS:-1}
 fi
+# scored on ONNX Runtime in float (equal to the eager reference to the second decimal, faster)
+RUNNER=$(python3 -c "import importlib.util as u; print('onnx' if u.find_spec('onnxruntime') else 'eager')")
 train() {   # fip-bridge train ARGS..., under torchrun when there are several GPUs
     if [ "$GPUS" -gt 1 ]; then
         torchrun --standalone --nproc_per_node "$GPUS" -m fip_bridge.cli train "$@"
@@ -95,8 +97,8 @@ for row in $ROWS; do      # row by row, so a row's seeds are done before the nex
         done
         # the card's two tables: unseen CMU performers (realistic and smoothed sensors) and
         # the val split (its unseen-people groups are the selection rule)
-        ev=(fip-bridge evaluate --checkpoint "$ck" --runner onnx --threads "$((THREADS > 0 ? THREADS : 1))"
-            --json --quiet)
+        ev=(fip-bridge evaluate --checkpoint "$ck" --runner "$RUNNER"
+            --threads "$((THREADS > 0 ? THREADS : 1))" --json --quiet)
         tag="$OUT/eval-$row-s$seed"
         for n in 1 4; do
             # shellcheck disable=SC2086  # TEST is a list of options

@@ -88,8 +88,8 @@ def source_sequences(sources, seed: int = 0, joint_map: str | None = None,
     files, folders, archives), each on its subject's own skeleton with the seeded
     corruption model and acceleration stencil ``acc_smoothing``. ``performers`` ("test",
     "val", "train") keeps only the clips of performers in that split for the shipped model
-    (``dataset.in_split``: test also takes people the corpus never had). A file that fails calls ``on_error(path, exception)``
-    (default: raise); at most ``limit`` sequences."""
+    (``dataset.in_split``: test also takes people the corpus never had). A file that fails
+    calls ``on_error(path, exception)`` (default: raise); at most ``limit`` sequences."""
     from ..body.smpl import SmplModel
     from ..motion.amass import is_amass, load_amass
     from ..motion.files import load_motions
