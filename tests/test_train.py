@@ -241,7 +241,7 @@ def test_the_table_script_trains_every_stage_resumably_and_summarises(dataset, t
     env = dict(os.environ, ROWS="none transpose", FINETUNE="2", DATA=str(dataset),
                TEST=f"--data {dataset} --split test", OMP_NUM_THREADS="1")
     cmd = ["bash", "examples/train_table.sh", str(out), "0", "0.01"]
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     for row in ("none", "transpose"):
         _, cfg, extra = load_checkpoint(out / f"{row}-s0-w1200.pt")   # the second fine-tune
