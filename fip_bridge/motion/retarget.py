@@ -253,21 +253,19 @@ def _auto_reference(res: _Resolver, glob: Tensor, pos: Tensor, zero) -> tuple[Te
     reference pose: the zero pose if it stands upright (legs down, spine up), else the
     clip's most upright frame (rigs whose zero pose is no pose, e.g. bones along local X),
     and in that case, per arm, its joints and the frame where it hangs straightest."""
-    smpl = res.positions(glob, pos)
-    up = (smpl[:, 15] - smpl[:, 0]).mean(0)          # pelvis -> head, over the clip
+    p = res.positions(glob, pos)
+    up = (p[:, 15] - p[:, 0]).mean(0)          # pelvis -> head, over the clip
     axes = torch.cat((torch.eye(3), -torch.eye(3))).double()
     w = R.rotation_between(axes[int((axes @ up).argmax())], _UP)
-    glob, pos = w @ glob, pos @ w.T
+    glob, pos, p = w @ glob, pos @ w.T, p @ w.T   # SMPL points are linear in the source's
     zero = (w @ zero[0], zero[1] @ w.T)
+    unit = lambda v: v / v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
 
     def upright(p: Tensor) -> Tensor:   # (T, 24, 3) -> (T,) the worst of legs and spine
-        unit = lambda v: v / v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
         legs = unit(p[:, [7, 8]] - p[:, [1, 2]]) @ -_UP
         return torch.minimum(legs.amin(-1), unit(p[:, 12] - p[:, 0]) @ _UP)
     if float(upright(res.positions(*zero))[0]) > 0.9:
         return glob, pos, zero[0], zero[1], []
-    p = res.positions(glob, pos)
-    unit = lambda v: v / v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     arms = []
     for side in "LR":   # upper arm and forearm hanging straight down
         sh, el, wr = (J.JOINT_INDEX[f"{side}_{n}"] for n in ("shoulder", "elbow", "wrist"))
