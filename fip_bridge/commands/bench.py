@@ -23,7 +23,8 @@ def _run_model(args) -> int:
 
 def _run_train(args) -> int:
     from ..train.bench_train import run_train_bench, text
-    r = run_train_bench(args.batch, args.window, args.rounds, args.threads, args.device)
+    r = run_train_bench(args.batch, args.window, args.rounds, args.threads, args.device,
+                        args.compile)
     print(json.dumps(r, indent=2) if args.json else text(r))
     return 0
 
@@ -65,6 +66,8 @@ def register(sub) -> None:
     t.add_argument("--rounds", type=int, default=3)
     t.add_argument("--threads", type=int, default=1)
     t.add_argument("--device", default="cpu")
+    t.add_argument("--compile", action="store_true", help="also time both through "
+                   "torch.compile (its compile time reported apart)")
     t.add_argument("--json", action="store_true")
     t.set_defaults(func=_run_train)
     s = actions.add_parser("server", help="the live server's latency and capacity over real "
