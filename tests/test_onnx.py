@@ -51,6 +51,14 @@ def test_graph_is_valid_with_dynamic_batch(exported):
             assert np.abs(value - ref[name].numpy()).max() < 1e-4
 
 
+def test_the_step_graph_never_reads_the_batch_size(exported):
+    """A reshape or expand by ``x.shape[0]`` exports as Shape -> Gather -> Unsqueeze ->
+    Concat, nodes that run every frame; the step reshapes by -1 instead (``pack_state``)."""
+    _, path = exported
+    ops = [n.op_type for n in onnx.load(str(path)).graph.node]
+    assert "Shape" not in ops and len(ops) < 320, len(ops)
+
+
 def test_parity_with_fipstream(exported):
     model, path = exported
     result = parity(model, path, frames=100, batch=3)

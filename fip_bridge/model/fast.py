@@ -249,7 +249,7 @@ def step_core(w, x: Tensor, ctx: list[Tensor], state: list[Tensor], local: bool 
     leaf_bias, up_bias, low_bias, ik_bias, emb_bias = ctx
     new: list[Tensor] = []
     # shared integral regressor: one row per sensor
-    z = x.reshape(b * w.rows, 60 // w.rows)
+    z = x.reshape(-1, 60 // w.rows)   # -1: see onnx_export.pack_state
     for wt, bias in w.enc:
         z = F.leaky_relu(torch.addmm(bias, z, wt))
     si = 0
@@ -259,9 +259,9 @@ def step_core(w, x: Tensor, ctx: list[Tensor], state: list[Tensor], local: bool 
         si += 2
     for wt, bias in w.dec[:-1]:
         z = F.leaky_relu(torch.addmm(bias, z, wt))
-    leaves = torch.addmm(leaf_bias, z, w.dec[-1][0]).reshape(b, 3 * N_LEAF)
+    leaves = torch.addmm(leaf_bias, z, w.dec[-1][0]).reshape(-1, 3 * N_LEAF)
     # half-body regressors
-    flat = x.reshape(b, 60)
+    flat = x.reshape(-1, 60)
     a = F.leaky_relu(torch.addmm(emb_bias, torch.cat((leaves, flat), 1), w.emb[0]))
     mids, col = [], 0
     for half, (n, h, gbias) in enumerate(zip(w.emb_n, w.half_h, (up_bias, low_bias))):
@@ -281,11 +281,13 @@ def step_core(w, x: Tensor, ctx: list[Tensor], state: list[Tensor], local: bool 
             pre = torch.addmm(pre, torch.cat(outs, 1) if len(outs) > 1 else outs[0], wp)
         outs.append(torch.addmm(bo, F.leaky_relu(pre), wo))
     r6 = torch.cat(outs, 1).index_select(1, w.ik_perm) if len(outs) > 1 else outs[0]
-    glob = r6d_to_matrix(r6.reshape(b, len(REGRESSED_JOINTS), 6))
+    glob = r6d_to_matrix(r6.reshape(-1, len(REGRESSED_JOINTS), 6))
     loc = None
     if local:
-        traced = torch.jit.is_tracing()   # exporting: the batch is dynamic, no cached identity
-        eye = w.eye if not traced and w.eye.shape[0] == b else torch.eye(3).expand(b, 1, 3, 3)
+        if torch.jit.is_tracing():   # exporting: the batch is dynamic; 0 g + I is I, exactly,
+            eye = glob[:, :1] * 0.0 + torch.eye(3)   # and exports as 2 nodes (expand(b) as 5)
+        else:
+            eye = w.eye if w.eye.shape[0] == b else torch.eye(3).expand(b, 1, 3, 3)
         g = torch.cat((eye, glob), 1)
         loc = g[:, w.local_par].transpose(-1, -2) @ g[:, w.local_own]
     return leaves, joints, glob, loc, new

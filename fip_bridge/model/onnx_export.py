@@ -37,17 +37,19 @@ OUTPUTS = ("leaf_positions", "joint_positions", "global_rotations", "local_rotat
            "new_state_integral", "new_state_upper", "new_state_lower")
 
 
-def pack_state(w, state: list[Tensor], batch: int) -> list[Tensor]:
+# Reshapes in what is traced leave the batch to -1 and name every other size: a reshape by
+# ``x.shape[0]`` exports as Shape -> Gather -> Unsqueeze -> Concat, four nodes that run per frame.
+
+def pack_state(w, state: list[Tensor]) -> list[Tensor]:
     """``fast`` state list -> the three graph state tensors."""
     n_int = 2 * len(w.int_lstm)
     n_up = 2 * len(w.half_lstm[0])
-    integ = torch.cat(state[:n_int], -1).reshape(batch, w.rows, -1)
+    integ = torch.cat(state[:n_int], -1).reshape(-1, w.rows, n_int * w.int_h)
     return [integ, torch.cat(state[n_int:n_int + n_up], -1), torch.cat(state[n_int + n_up:], -1)]
 
 
 def unpack_state(w, integ: Tensor, up: Tensor, low: Tensor) -> list[Tensor]:
-    b = up.shape[0]
-    integ = integ.reshape(b * w.rows, -1)
+    integ = integ.reshape(-1, 2 * len(w.int_lstm) * w.int_h)
     out = list(integ.split(w.int_h, -1))
     out += list(up.split(w.half_h[0], -1))
     out += list(low.split(w.half_h[1], -1))
@@ -60,10 +62,9 @@ def pack_context(ctx: list[Tensor]) -> Tensor:
 
 
 def unpack_context(w, vec: Tensor) -> list[Tensor]:
-    b = vec.shape[0]
     sizes = [3 * 5, 4 * w.half_h[0], 4 * w.half_h[1], sum(w.ik_hidden), sum(w.emb_n)]
     leaf, up, low, ik, emb = vec.split(sizes, -1)
-    return [leaf.reshape(b * w.rows, 15 // w.rows), up, low, ik, emb]
+    return [leaf.reshape(-1, 15 // w.rows), up, low, ik, emb]
 
 
 class StepGraph(nn.Module):
@@ -74,17 +75,16 @@ class StepGraph(nn.Module):
         self.w = w
 
     def forward(self, x, state_integral, state_upper, state_lower, ctx):
-        w, b = self.w, x.shape[0]
+        w = self.w
         state = unpack_state(w, state_integral, state_upper, state_lower)
         leaves, joints, glob, loc, new = step_core(w, x, unpack_context(w, ctx), state)
-        s_int, s_up, s_low = pack_state(w, new, b)
-        return (leaves.reshape(b, 5, 3), joints.reshape(b, 19, 3), glob, loc, s_int, s_up, s_low)
+        s_int, s_up, s_low = pack_state(w, new)
+        return (leaves.reshape(-1, 5, 3), joints.reshape(-1, 19, 3), glob, loc, s_int, s_up, s_low)
 
 
 def graph_inputs(stream: FastFIPStream, x: Tensor) -> dict[str, np.ndarray]:
     """The graph's feeds for the stream's current state and one frame."""
-    b = x.shape[0]
-    vals = [x, *pack_state(stream.w, stream.state, b), pack_context(stream.ctx)]
+    vals = [x, *pack_state(stream.w, stream.state), pack_context(stream.ctx)]
     return {k: v.detach().float().contiguous().numpy() for k, v in zip(INPUTS, vals)}
 
 
@@ -93,7 +93,7 @@ def example_inputs(model: FIP, w, batch: int = 2) -> dict[str, Tensor]:
     context), to trace a graph with."""
     ctx, _ = context(w, model, torch.tensor([[0.0, 1.7, 0.6, 0.8]] * batch),
                      torch.eye(3).expand(batch, 15, 3, 3))
-    vals = [torch.zeros(batch, 5, 12), *pack_state(w, zero_state(w, batch), batch), pack_context(ctx)]
+    vals = [torch.zeros(batch, 5, 12), *pack_state(w, zero_state(w, batch)), pack_context(ctx)]
     return dict(zip(INPUTS, vals))
 
 
@@ -151,7 +151,7 @@ class OnnxFIPStream:
     def reset(self, measurements: Tensor, initial_pose: Tensor) -> dict[str, Tensor]:
         ctx, enc = context(self.w, self.model, measurements.float(), initial_pose.float())
         b = measurements.shape[0]
-        state = pack_state(self.w, zero_state(self.w, b), b)
+        state = pack_state(self.w, zero_state(self.w, b))
         self.feeds = {"context": pack_context(ctx).numpy()}
         self.feeds.update({k: v.numpy() for k, v in zip(INPUTS[1:4], state)})
         return {"skeleton": enc["skeleton"], "initial_leaves": enc["initial_leaves"]}

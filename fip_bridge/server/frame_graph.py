@@ -54,7 +54,7 @@ class FrameGraph(nn.Module):
 
     def forward(self, ori_q, acc, world2body, sensor2bone, acc_offset, offsets,
                 state_integral, state_upper, state_lower, context):
-        w, b = self.w, ori_q.shape[0]
+        w = self.w
         # calibration (Calibration.apply): W R S, W a - o
         ori = world2body @ R.quat_to_matrix(ori_q) @ sensor2bone
         acc = (acc[..., None, :] @ world2body.transpose(-1, -2))[..., 0, :] - acc_offset
@@ -77,8 +77,8 @@ class FrameGraph(nn.Module):
         err = ((q * q).sum(-1) - 1.0).abs().sum((0, 2))
         p = pos.sum((1, 2))
         good = (err + (p - p)) < 1e-3
-        s_int, s_up, s_low = pack_state(w, new, b)
-        return q[0], q[1], pos, root_ori, acc, joints.reshape(b, 19, 3), good, s_int, s_up, s_low
+        s_int, s_up, s_low = pack_state(w, new)
+        return q[0], q[1], pos, root_ori, acc, joints.reshape(-1, 19, 3), good, s_int, s_up, s_low
 
 
 def export_frame_graph(model: FIP, w, opset: int = 17) -> bytes:
