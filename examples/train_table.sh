@@ -20,6 +20,9 @@
 #   THREADS  torch threads per process (default 1 on cpu); MOCAP (default ../shared/mocap)
 #   TEST     the unseen set's evaluate options (default: the card's unseen CMU performers)
 #   FINETUNE how many of the fine-tunes to run (default all; 0 stops after stage 1)
+#   PARALLEL n: run the n shards at once, each in its own process (logs: OUT/shard-k.log), then
+#            summarise; on one GPU the small LSTM jobs leave it mostly idle, so n of them share
+#            it at nearly full speed each (with several GPUs, shard k runs on GPU k mod count)
 set -euo pipefail
 OUT=${1:?usage: train_table.sh OUT [SEEDS] [EPOCHS]}
 SEEDS=${2:-"0 1"}
@@ -67,6 +70,23 @@ train() {   # fip-bridge train ARGS..., under torchrun when there are several GP
 if [ ! -f "$DATA/manifest.json" ]; then
     fip-bridge dataset build --out "$DATA" --source "$MOCAP"/*.tar.xz --mirror \
         --acc-smoothing 1 2 4 --bodies 1 --workers "$(nproc)" --quiet
+fi
+
+if [ "${PARALLEL:-1}" -gt 1 ]; then   # the shards at once, then the summary below
+    ngpu=$([ "$DEVICE" = cuda ] && python3 -c "import torch; print(torch.cuda.device_count())" || echo 0)
+    pids=()
+    for k in $(seq 0 $((PARALLEL - 1))); do
+        gpu=(); [ "$ngpu" -gt 0 ] && gpu=(CUDA_VISIBLE_DEVICES=$((k % ngpu)) GPUS=1)
+        env "${gpu[@]}" PARALLEL=1 SHARD="$k/$PARALLEL" DATA="$DATA" bash "$0" "$OUT" "$SEEDS" "$EPOCHS" \
+            > "$OUT/shard-$k.log" 2>&1 &
+        pids+=($!)
+    done
+    failed=0
+    for k in "${!pids[@]}"; do
+        wait "${pids[$k]}" || { failed=1; echo "shard $k/$PARALLEL failed: $OUT/shard-$k.log" >&2; tail -5 "$OUT/shard-$k.log" >&2; }
+    done
+    [ "$failed" -eq 0 ] || exit 1
+    ROWS=""   # every pair is done: skip to the summary
 fi
 
 i=0

@@ -235,10 +235,10 @@ def test_bench_train_times_both_precisions():
 
 def test_the_table_script_trains_every_stage_resumably_and_summarises(dataset, tmp_path):
     """``examples/train_table.sh`` (the card's same-budget table): stage 1 then the shipped
-    model's fine-tunes, each from the previous stage, for FIP and the peer; evaluated and
-    summarised; run again, it trains nothing more."""
+    model's fine-tunes, each from the previous stage, for FIP and the peer (two shards at
+    once, ``PARALLEL=2``); evaluated and summarised; run again, it trains nothing more."""
     out = tmp_path / "table"
-    env = dict(os.environ, ROWS="none transpose", FINETUNE="2", DATA=str(dataset),
+    env = dict(os.environ, ROWS="none transpose", FINETUNE="2", DATA=str(dataset), PARALLEL="2",
                TEST=f"--data {dataset} --split test", OMP_NUM_THREADS="1")
     cmd = ["bash", "examples/train_table.sh", str(out), "0", "0.01"]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
@@ -252,6 +252,7 @@ def test_the_table_script_trains_every_stage_resumably_and_summarises(dataset, t
     assert set(summary) == {f"{row} {s}" for row in ("none", "transpose")
                             for s in ("test-n1", "test-n4", "val-n1")}
     assert all(0 < v["SIP"][0] < 180 and v["SIP"][2] == 1 for v in summary.values())
+    assert all((out / f"shard-{k}.log").exists() for k in (0, 1))
     stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("*.pt")}
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 0, r.stderr[-3000:]
