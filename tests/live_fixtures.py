@@ -1,11 +1,12 @@
 """Shared pieces of the tests on live sockets, processes and ptys, light enough for any of
-them (no torch): a polling wait for asyncio tests and a socat pty pair (a virtual serial
-cable)."""
+them (no torch): a polling wait for asyncio tests, a socat pty pair (a virtual serial
+cable) and Ctrl-C for a server process that never leaves it running."""
 
 from __future__ import annotations
 
 import asyncio
 import shutil
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -20,6 +21,18 @@ async def until(cond, timeout: float = 10.0, step: float = 0.01) -> None:
     while not cond():
         assert time.monotonic() < end, "timed out"
         await asyncio.sleep(step)
+
+
+def interrupt(proc: subprocess.Popen, timeout: float = 30.0) -> int:
+    """Ctrl-C to ``proc`` -> its exit code. One that does not stop in ``timeout`` is killed
+    before the test fails, so it cannot eat the CPU of every test after it."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        return proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        raise AssertionError(f"the process did not stop within {timeout} s of Ctrl-C") from None
 
 
 class Socat:

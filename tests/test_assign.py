@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -17,6 +16,7 @@ from pathlib import Path
 from fip_bridge.body.joints import SENSOR_SITES
 from fip_bridge.server.assign import AssignSession, with_sites
 from fip_bridge.server.config import from_dict, load_config
+from live_fixtures import interrupt
 
 TESTS = Path(__file__).resolve().parent
 
@@ -91,8 +91,7 @@ def test_serve_assign_with_trackers_moved_one_at_a_time(tmp_path):
             assert time.monotonic() < end, err.read_text()[-3000:]
             time.sleep(0.1)
     finally:
-        server.send_signal(signal.SIGINT)
-        server.wait(30)
+        interrupt(server)
     log = err.read_text()
     assert "move the sensor on your left forearm now" in log and "Traceback" not in log
     assert log.count("is not assigned (announces no body position)") == 6
@@ -140,8 +139,7 @@ def test_assign_from_a_websocket_client_as_the_viewer_does(tmp_path):
         if emu is not None:
             emu.terminate()
             emu.wait(10)
-        server.send_signal(signal.SIGINT)
-        server.wait(30)
+        interrupt(server)
     assert got[0] == {"type": "ack", "id": 7, "request": "assign"}, got[:2]
     steps = [(m["state"], m["site"]) for m in got[1:]]
     want = []

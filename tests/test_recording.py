@@ -181,3 +181,39 @@ def test_a_reloaded_calibration_is_in_the_recording(tmp_path, ckpt):
     assert len(recorded) == len(replayed) > 20 and all(r["flags"] == 0 for r in recorded[5:])
     for a, b in zip(recorded, replayed):
         assert a["local_quats"].tobytes() == b.local_quats.astype("<f4").tobytes()
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
+def test_kill_stops_the_server_as_ctrl_c_does_and_the_recording_is_whole(tmp_path, sig):
+    """``kill`` (SIGTERM: systemd, docker stop) or a closed terminal (SIGHUP) stops ``record
+    run`` cleanly: exit 0, every record complete, the poses up to the end in the file. By
+    default either signal ends the process with the file's buffered tail unwritten."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+    out = tmp_path / "take.fiprec"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fip_bridge.cli", "record", "run", str(out), "--port", "0",
+         "--input", f"replay:path={DEMO_PATH},loop=true", "--calibrate", "--runner", "fast"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        end = time.monotonic() + 120
+        while "Ctrl-C to stop" not in (proc.stdout.readline() or "Ctrl-C to stop"):
+            assert time.monotonic() < end
+        time.sleep(3.0)   # poses flow (the clip's 2 s T-pose calibrates it)
+        proc.send_signal(getattr(signal, sig))
+        said = proc.communicate(timeout=30)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0 and f"{sig}: stopping" in said, said[-2000:]
+    records = list(rec.iter_records(out))   # raises on a truncated record
+    poses = [r for r in records if r["k"] == "p"]
+    assert len(poses) > 60 and records[-1]["k"] in ("p", "tick", "s")
+    info = json.loads(subprocess.run([sys.executable, "-m", "fip_bridge.cli", "record", "info",
+                                      str(out), "--json"], capture_output=True, text=True,
+                                     timeout=60).stdout)
+    assert info["records"]["poses"] == len(poses)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import os
+import signal
 import time
 from collections import deque
 from pathlib import Path
@@ -304,20 +305,42 @@ class Server(InputsOutputs, WebSocketEndpoint):
         self._apply(cmd, None)
 
 
+STOP_SIGNALS = ("SIGTERM", "SIGHUP")   # kill, systemd, docker stop; a closed terminal
+
+
 async def run_server(cfg: ServerConfig, stream, seconds: float | None = None,
                      recording=None, on_started=None, commands=()) -> Server:
-    """Serve until Ctrl-C (or ``seconds``); ``commands`` are applied once started."""
+    """Serve until Ctrl-C, SIGTERM or SIGHUP (or ``seconds``); ``commands`` are applied once
+    started. SIGTERM and SIGHUP stop as Ctrl-C does, the recording closed whole: their default
+    would end the process with the recording's last buffered records unwritten."""
     server = Server(cfg, stream, recording)
     await server.start()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    handled = []
+    for name in STOP_SIGNALS:
+        sig = getattr(signal, name, None)
+        try:
+            loop.add_signal_handler(sig, _stop_on, stop, name)
+            handled.append(sig)
+        except (TypeError, NotImplementedError, RuntimeError, ValueError):
+            pass   # no such signal here (Windows), or not the main thread (tests, embedding)
     try:
         if on_started is not None:
             on_started(server)
         for c in commands:
             server.command(c)
-        if seconds is None:
-            await asyncio.Event().wait()
-        else:
-            await asyncio.sleep(seconds)
+        try:
+            await asyncio.wait_for(stop.wait(), seconds)
+        except asyncio.TimeoutError:
+            pass
     finally:
+        for sig in handled:
+            loop.remove_signal_handler(sig)
         await server.stop()
     return server
+
+
+def _stop_on(stop: asyncio.Event, name: str) -> None:
+    log.info("%s: stopping", name)
+    stop.set()
