@@ -83,7 +83,10 @@ if [ "${PARALLEL:-1}" -gt 1 ]; then   # the shards at once, then the summary bel
     done
     failed=0
     for k in "${!pids[@]}"; do
-        wait "${pids[$k]}" || { failed=1; echo "shard $k/$PARALLEL failed: $OUT/shard-$k.log" >&2; tail -5 "$OUT/shard-$k.log" >&2; }
+        wait "${pids[$k]}" && continue
+        failed=1
+        echo "shard $k/$PARALLEL failed: $OUT/shard-$k.log" >&2
+        tail -5 "$OUT/shard-$k.log" >&2
     done
     [ "$failed" -eq 0 ] || exit 1
     ROWS=""   # every pair is done: skip to the summary

@@ -1,9 +1,9 @@
 """``fip-bridge bench train``: the wall time of one training step (forward, loss, backward,
-Adam) in float32 and under bfloat16 autocast (``--amp``), and with ``compile=True`` the same
-two through ``torch.compile`` (its compile time is reported apart, not in the step). Timed in
-interleaved rounds so a burst of load falls on all alike; random inputs of the real shapes
-(the speed does not depend on the values). On CPUs with AMX the bf16 step is ~2.3x faster
-(model card)."""
+Adam) in float32 and under bfloat16 autocast (``--amp``), and with ``torch_compile=True``
+the same two through ``torch.compile`` (its compile time reported apart, not in the step).
+Timed in interleaved rounds so a burst of load falls on all alike; random inputs of the real
+shapes (the speed does not depend on the values). On CPUs with AMX the bf16 step is ~2.3x
+faster (model card)."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ def _batch(batch: int, window: int) -> dict[str, torch.Tensor]:
 
 
 def run_train_bench(batch: int = 6, window: int = 1200, rounds: int = 3, threads: int = 1,
-                    device: str = "cpu", compile: bool = False) -> dict:
+                    device: str = "cpu", torch_compile: bool = False) -> dict:
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     dev = torch.device(device)
@@ -37,7 +37,7 @@ def run_train_bench(batch: int = 6, window: int = 1200, rounds: int = 3, threads
     data = {k: v.to(dev) for k, v in _batch(batch, window).items()}
 
     forward = {False: model}
-    if compile:
+    if torch_compile:
         forward[True] = torch.compile(model, dynamic=False)   # dynamic shapes fail in Inductor here
 
     def step(amp: bool, compiled: bool = False) -> float:
@@ -54,7 +54,7 @@ def run_train_bench(batch: int = 6, window: int = 1200, rounds: int = 3, threads
 
     variants = {"float32": (False, False), "bfloat16": (True, False)}
     compile_s = {}
-    if compile:
+    if torch_compile:
         variants.update({"float32 compiled": (False, True), "bfloat16 compiled": (True, True)})
     for name, v in variants.items():   # warm-up: allocator, kernels, autocast caches, compiling
         t0 = time.perf_counter()
@@ -70,7 +70,7 @@ def run_train_bench(batch: int = 6, window: int = 1200, rounds: int = 3, threads
          "rounds": rounds, "step_s": {k: [round(t, 3) for t in v] for k, v in times.items()},
          "median_s": {k: round(v, 3) for k, v in med.items()},
          "speedup_bf16": round(med["float32"] / med["bfloat16"], 2)}
-    if compile:
+    if torch_compile:
         r["compile_s"] = compile_s
         r["speedup_compiled"] = {k: round(med[k.replace(" compiled", "")] / med[k], 2)
                                  for k in compile_s}
