@@ -4,7 +4,12 @@ exactly, export to BVH; the bundled demo recording."""
 from __future__ import annotations
 
 import asyncio
+import json
+import signal
 import struct
+import subprocess
+import sys
+import time
 
 import msgpack
 import numpy as np
@@ -188,18 +193,13 @@ def test_kill_stops_the_server_as_ctrl_c_does_and_the_recording_is_whole(tmp_pat
     """``kill`` (SIGTERM: systemd, docker stop) or a closed terminal (SIGHUP) stops ``record
     run`` cleanly: exit 0, every record complete, the poses up to the end in the file. By
     default either signal ends the process with the file's buffered tail unwritten."""
-    import json
-    import signal
-    import subprocess
-    import sys
-    import time
     out = tmp_path / "take.fiprec"
     proc = subprocess.Popen(
         [sys.executable, "-m", "fip_bridge.cli", "record", "run", str(out), "--port", "0",
          "--input", f"replay:path={DEMO_PATH},loop=true", "--calibrate", "--runner", "fast"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        end = time.monotonic() + 120
+        end = time.monotonic() + 120   # until started (or its output ends: the exit code tells)
         while "Ctrl-C to stop" not in (proc.stdout.readline() or "Ctrl-C to stop"):
             assert time.monotonic() < end
         time.sleep(3.0)   # poses flow (the clip's 2 s T-pose calibrates it)
