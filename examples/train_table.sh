@@ -73,7 +73,7 @@ if [ ! -f "$DATA/manifest.json" ]; then
 fi
 
 if [ "${PARALLEL:-1}" -gt 1 ]; then   # the shards at once, then the summary below
-    ngpu=$([ "$DEVICE" = cuda ] && python3 -c "import torch; print(torch.cuda.device_count())" || echo 0)
+    ngpu=$([ "$DEVICE" = cuda ] && echo "$GPUS" || echo 0)   # GPUS: counted above, or the caller's
     pids=()
     for k in $(seq 0 $((PARALLEL - 1))); do
         gpu=(); [ "$ngpu" -gt 0 ] && gpu=(CUDA_VISIBLE_DEVICES=$((k % ngpu)) GPUS=1)
