@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import asyncio
 import os
-import signal
 import socket
 import struct
 import subprocess
@@ -19,7 +18,8 @@ import pytest
 from websockets.asyncio.client import connect
 from websockets.exceptions import InvalidStatus
 
-from fip_bridge.sensors.wire import osc
+from fip_bridge.sensors.wire import fipudp, osc
+from live_fixtures import interrupt
 from server_fixtures import SITES, make_checkpoint, motion
 
 HOSTILE = b"#bundle\0" + bytes(8) + struct.pack(">i", -4)
@@ -75,12 +75,8 @@ port = {osc_port}
         out = "".join(lines)
         assert TOKEN not in out and f"ws://127.0.0.1:{ws_port}/ws?token=<hidden>" in out
         result = asyncio.run(_drive(ws_port, osc_port))
-        proc.send_signal(signal.SIGINT)
-        rc = proc.wait(15)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        rc = interrupt(proc)
     before, after, refused = result
     assert before >= 30 and after >= 60, result       # ~120 expected in the 2 s after
     assert refused == [403, 403] and rc in (0, 130)
@@ -138,3 +134,37 @@ async def _drive(ws_port: int, osc_port: int):
 
 if __name__ == "__main__":
     sys.exit(pytest.main([os.path.abspath(__file__), "-q", "-p", "no:cacheprovider"]))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/net/udp is Linux's")
+def test_a_flood_the_server_cannot_keep_up_with_is_counted_and_logged(tmp_path, ckpt):
+    """Datagrams faster than the server reads them, into a small ``recv_buffer`` from the
+    TOML: the kernel drops some, and the log says how many (the server fell behind its
+    sensors) instead of the samples vanishing unseen; the server stays up."""
+    ws_port, udp_port, n = free_port(), free_port(socket.SOCK_DGRAM), 30000
+    proc, _ = start_server(tmp_path, ckpt, f"""
+[server]
+port = {ws_port}
+calibration_dir = ""
+
+[[input]]
+type = "udp"
+port = {udp_port}
+recv_buffer = 65536
+""")
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for seq in range(n):
+                s.sendto(fipudp.encode_packet(seq, 0, [(k, *motion(seq, k), seq * 16667)
+                                                       for k in range(6)]), ("127.0.0.1", udp_port))
+        log, end = "", time.monotonic() + 15   # the status loop reports once a second
+        while "the kernel dropped" not in log and time.monotonic() < end:
+            time.sleep(0.2)
+            log = (tmp_path / "stderr.log").read_text()
+        assert proc.poll() is None, log[-2000:]
+    finally:
+        rc = interrupt(proc)
+    lost = [int(w) for line in log.splitlines() if "the kernel dropped" in line
+            for w in [line.split("the kernel dropped ")[1].split()[0]]]
+    assert lost and 0 < lost[-1] < n, log[-2000:]
+    assert "receive buffer 128 KiB" in log and "Traceback" not in log and rc in (0, 130)

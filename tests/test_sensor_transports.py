@@ -59,6 +59,30 @@ def test_udp_end_to_end():
     asyncio.run(main())
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/net/udp is Linux's")
+def test_udp_datagrams_the_kernel_drops_are_counted_and_every_one_accounted_for():
+    """A step that holds the loop while sensors keep sending: the datagrams the kernel had
+    no room for are counted (``socket_stats``), and received + dropped = sent, exactly."""
+    from fip_bridge.sensors.transports import RECV_BUFFER
+    n = 3000
+
+    async def main():
+        sock_stats = {}
+        stop, task, port, got, config = await start_udp("udp", recv_buffer=65536,
+                                                        socket_stats=sock_stats)
+        assert 65536 <= sock_stats["recv_buffer"] < RECV_BUFFER   # what was asked, not the default
+        with udp_client() as s:
+            for seq in range(n):   # the loop cannot read while this runs: a long step
+                s.sendto(fipudp.encode_packet(seq, 0, [(k, (1, 0, 0, 0), (0, 0, 0), seq)
+                                                       for k in range(6)]), ("127.0.0.1", port))
+            await until(lambda: len(got.samples) // 6 + (sock_stats.get("kernel_dropped") or 0) == n)
+        stop.set()
+        await task
+        assert sock_stats["kernel_dropped"] > 0 and len(got.samples) % 6 == 0
+        assert config["parsers"][0].stats["malformed"] == 0
+    asyncio.run(main())
+
+
 def test_osc_end_to_end_with_python_osc_client():
     from pythonosc.udp_client import SimpleUDPClient
 

@@ -147,11 +147,11 @@ def test_a_stalled_clients_frames_are_encoded_after_a_reading_clients(tmp_path, 
 
     performers = [PerformerConfig(i, f"p{i}", dict(DEFAULT_MEASUREMENTS), default_sites(i))
                   for i in range(n_perf)]
-    # a third of the samples: the sender shares this loop with a server stepping 12 performers,
-    # and on a slow CPU the kernel drops datagrams while a step runs (61% arrived on a 2 GHz
-    # Skylake); what is checked here is the order of the groups, not delivery
+    # every sample: the sender shares this loop with a server stepping 12 performers, and the
+    # input's 4 MiB receive buffer holds what arrives during a step (Linux's default 208 KiB
+    # lost 39% of them on a 2 GHz Skylake)
     client, rec, cfg, server = asyncio.run(session(
-        tmp_path, ckpt, {"type": "udp", "name": "udp", "port": 0}, send, 2 * N * 6 * n_perf // 3,
+        tmp_path, ckpt, {"type": "udp", "name": "udp", "port": 0}, send, 2 * N * 6 * n_perf,
         performers=performers))
     frames: dict[int, list[tuple[bool, bool]]] = {}
     for t, pos, backlog in calls:
@@ -159,9 +159,9 @@ def test_a_stalled_clients_frames_are_encoded_after_a_reading_clients(tmp_path, 
     # frames the stalled client was stuck through (a backlog at both calls): the reading
     # client's group (no positions) is encoded and sent first
     stuck = [f for f in frames.values() if len(f) == 2 and f[0][1] and f[1][1]]
-    assert len(stuck) > N // 4, "the stalled client never built a backlog"
+    assert len(stuck) > N // 2, "the stalled client never built a backlog"
     assert all(not f[0][0] and f[1][0] for f in stuck), stuck[:5]
-    assert all(len(client.frames(p)) >= N // 2 for p in range(n_perf))
+    assert all(len(client.frames(p)) >= N for p in range(n_perf))
 
 
 def test_osc_input(tmp_path, ckpt):

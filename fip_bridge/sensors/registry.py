@@ -104,7 +104,10 @@ def _builtin() -> dict[str, InputSpec]:
         host = transports.sensor_host()
         opts = {"port": Option(port_number, port, "the UDP port to listen on"),
                 "host": Option(host_address, host, "listen address (default: every interface, "
-                               "so devices on the LAN reach it; 127.0.0.1: this machine only)")}
+                               "so devices on the LAN reach it; 127.0.0.1: this machine only)"),
+                "recv_buffer": Option(number(1 << 16, 1 << 28, integer=True),
+                                      transports.RECV_BUFFER, "bytes asked for the kernel's receive buffer (Linux caps "
+                                      "it at net.core.rmem_max)")}
         return InputSpec(name, parser, transports.udp_transport(parser, port, per_peer),
                          parser.conventions, description, {"host": host, "port": port}, opts,
                          network=True)

@@ -16,7 +16,10 @@ event loop; dropped when the key is absent). Transports never look inside the by
 - UDP: ``host`` (the registry's default is :func:`sensor_host`: every interface, as
   SlimeVR-Server listens, so trackers and ESP32s on the LAN reach it and their broadcast
   handshakes arrive; a transport given no host keeps to 127.0.0.1), ``port`` (0: any free
-  one), ``on_ready`` (called with the bound address)
+  one), ``on_ready`` (called with the bound address), ``recv_buffer`` (bytes asked for the
+  kernel's receive buffer, :data:`RECV_BUFFER`), ``socket_stats`` (a dict the transport
+  keeps ``recv_buffer``, what the kernel granted, and ``kernel_dropped``, datagrams the
+  kernel dropped because that buffer was full, in)
 - serial: ``port`` (device path), ``baudrate`` (115200), ``reconnect_s`` (0.5), ``on_ready``
   (called with the port path at start), ``on_status`` (called with ``"connected"`` /
   ``"disconnected"`` on every change)
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import socket
 import threading
 import time
 from collections import OrderedDict
@@ -37,6 +41,10 @@ from .wire.conventions import Conventions
 
 MAX_PEERS = 64  # per-address parsers kept by a UDP input (the least recently heard dropped)
 POLL_S = 0.25   # how often parsers with timers (SlimeVR heartbeats) get ``poll(now)``
+# Bytes asked for each UDP input's kernel receive buffer. The default (208 KiB on Linux) holds
+# about 0.1 s of 32 performers' packets, so one slow step or GC pause on a slow CPU lost
+# datagrams; 4 MiB holds seconds. Linux caps the ask at net.core.rmem_max.
+RECV_BUFFER = 4 << 20
 LAN_HOST = "0.0.0.0"
 HOST_ENV = "FIP_BRIDGE_SENSOR_HOST"  # overrides the default (tests keep to 127.0.0.1)
 
@@ -108,6 +116,9 @@ def udp_transport(parser_cls, default_port: int, per_peer: bool = False):
         host, port = config.get("host", "127.0.0.1"), int(config.get("port", default_port))
         transport, proto = await loop.create_datagram_endpoint(
             lambda: _Datagrams(config, parser_cls, per_peer, on_samples), local_addr=(host, port))
+        sock, stats = transport.get_extra_info("socket"), config.get("socket_stats", {})
+        want = int(config.get("recv_buffer", RECV_BUFFER))
+        stats["recv_buffer"] = set_receive_buffer(sock, want)
         try:
             if "on_ready" in config:
                 config["on_ready"](transport.get_extra_info("sockname"))
@@ -116,11 +127,47 @@ def udp_transport(parser_cls, default_port: int, per_peer: bool = False):
                     await asyncio.wait_for(stop.wait(), POLL_S)
                 except asyncio.TimeoutError:
                     proto.poll()
+                    stats["kernel_dropped"] = kernel_drops(sock)
         finally:
             transport.close()
 
     run.__doc__ = f"UDP input ({parser_cls.__name__}), default port {default_port}."
     return run
+
+
+def set_receive_buffer(sock, want: int) -> int:
+    """Ask the kernel for a ``want``-byte receive buffer; -> the size it granted (as
+    ``getsockopt`` reports it: Linux caps the ask at net.core.rmem_max, then doubles it for
+    its bookkeeping)."""
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, want)
+        return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    except OSError:
+        return 0
+
+
+def kernel_drops(sock=None, port: int | None = None) -> int | None:
+    """Datagrams the kernel dropped on a UDP socket (``sock``, or the one bound to ``port``)
+    because its receive buffer was full: the ``drops`` column of ``/proc/net/udp``; None
+    where there is no such table (not Linux) or no such socket."""
+    try:
+        inode = str(os.fstat(sock.fileno()).st_ino) if sock is not None else None
+    except OSError:
+        return None
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            with open(table) as f:
+                rows = [line.split() for line in f.readlines()[1:]]
+        except OSError:
+            continue
+        for r in rows:
+            try:
+                mine = r[9] == inode if inode else int(r[1].rsplit(":", 1)[1], 16) == port
+                if len(r) >= 13 and mine:
+                    return int(r[12])
+            except ValueError:
+                continue
+    return None
 
 
 def serial_transport(parser_cls):

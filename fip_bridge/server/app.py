@@ -62,6 +62,7 @@ class Server(InputsOutputs, WebSocketEndpoint):
         self.recorder = None
         self.input_addrs: dict[str, tuple] = {}
         self.parsers: dict[str, list] = {}
+        self.socket_stats: dict[str, dict] = {}   # per UDP input: recv_buffer, kernel_dropped
         self.outputs: list[tuple[dict, object]] = []
         self.stats = {"frames": 0, "steps": 0, "clients_total": 0, "refused": 0,
                       "bad_messages": 0, "input_errors": 0, "step_ms_max": 0.0,

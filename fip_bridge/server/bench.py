@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..sensors.transports import kernel_drops
+
 FPS = 60.0
 
 
@@ -56,6 +58,9 @@ def add_arguments(p) -> None:
     p.add_argument("--keep-warm-ab", type=int, default=0, metavar="ROUNDS",
                    help="also measure the first --performers count ROUNDS times each with the "
                    "server's keep_warm on and off, alternating: what it buys on this machine")
+    p.add_argument("--recv-buffer", type=int, metavar="BYTES",
+                   help="the UDP input's recv_buffer (default: the input's own, 4 MiB); each "
+                   "row reports the datagrams the kernel dropped")
     p.add_argument("--json", action="store_true")
 
 
@@ -80,10 +85,12 @@ def _checkpoint(arg: str, tmp: Path) -> tuple[str, str]:
         return str(path), "random weights (the default model is not installed)"
 
 
-def _config(n: int, ws_port: int, udp_port: int, path: Path, keep_warm: bool = True) -> None:
+def _config(n: int, ws_port: int, udp_port: int, path: Path, keep_warm: bool = True,
+            recv_buffer: int | None = None) -> None:
     lines = ["[server]", 'host = "127.0.0.1"', f"port = {ws_port}", 'calibration_dir = ""',
              f"keep_warm = {str(keep_warm).lower()}", "",
-             "[[input]]", 'type = "udp"', 'name = "udp"', f"port = {udp_port}", ""]
+             "[[input]]", 'type = "udp"', 'name = "udp"', f"port = {udp_port}"]
+    lines += [f"recv_buffer = {recv_buffer}", ""] if recv_buffer else [""]
     for i in range(n):
         lines += ["[[performer]]", f"id = {i}", f'name = "bench {i}"', ""]
     path.write_text("\n".join(lines))
@@ -109,12 +116,13 @@ def _stalled_client(port: int) -> socket.socket:
 
 
 async def _measure(n: int, ckpt: str, seconds: float, threads: int | str, tmp: Path,
-                   runner: str = "auto", stalled: bool = False, keep_warm: bool = True) -> dict:
+                   runner: str = "auto", stalled: bool = False, keep_warm: bool = True,
+                   recv_buffer: int | None = None) -> dict:
     from websockets.asyncio.client import connect
     import msgpack
     ws_port, udp_port = _free_port(), _free_port(socket.SOCK_DGRAM)
     cfg = tmp / f"bench{n}.toml"
-    _config(n, ws_port, udp_port, cfg, keep_warm)
+    _config(n, ws_port, udp_port, cfg, keep_warm, recv_buffer)
     profile = tmp / f"profile{n}.npz"
     env = dict(os.environ, FIP_BRIDGE_PROFILE=str(profile))
     proc = subprocess.Popen([sys.executable, "-m", "fip_bridge.cli", "serve", "--config", str(cfg),
@@ -166,6 +174,7 @@ async def _measure(n: int, ckpt: str, seconds: float, threads: int | str, tmp: P
         await asyncio.gather(task, return_exceptions=True)
         if stall is not None:
             stall.close()
+        dropped = kernel_drops(port=udp_port)   # the server's socket, while it still exists
     finally:
         proc.terminate()
         try:
@@ -186,6 +195,7 @@ async def _measure(n: int, ckpt: str, seconds: float, threads: int | str, tmp: P
     fps = len(window) / n / dur
     ms = lambda a, q: round(float(np.percentile(a, q)) * 1e3, 3) if len(a) else None
     return {"performers": n, "stalled_client": stalled, "fps_per_performer": round(fps, 2), "frames": len(window),
+            "datagrams_sent": n * len(sends), "kernel_dropped": dropped,
             "e2e_ms_median": ms(e2e, 50), "e2e_ms_p99": ms(e2e, 99),
             "server_ms_median": ms(server, 50), "server_ms_p99": ms(server, 99),
             "stages": _stages(profile, t_start, t_end)}
@@ -244,7 +254,8 @@ def run(args) -> int:
         ckpt, model = _checkpoint(args.checkpoint, tmp)
         table, stalls = [], []
         for n in args.performers:
-            row = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner))
+            row = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner,
+                                     recv_buffer=args.recv_buffer))
             table.append(row)
             if not args.json:
                 print(_row(row), flush=True)
@@ -257,7 +268,8 @@ def run(args) -> int:
         while n <= args.max_performers:
             r = next((t for t in table if t["performers"] == n), None)
             if r is None:
-                r = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner))
+                r = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner,
+                                     recv_buffer=args.recv_buffer))
                 if not args.json:
                     print(_row(r), flush=True)
             tried.append(r)
@@ -289,7 +301,7 @@ def _keep_warm_ab(args, ckpt: str, tmp: Path) -> dict:
     for _ in range(args.keep_warm_ab):
         for key in runs:
             r = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner,
-                                     keep_warm=key == "on"))
+                                     keep_warm=key == "on", recv_buffer=args.recv_buffer))
             runs[key].append(r["server_ms_median"])
             p99[key].append(r["server_ms_p99"])
             model[key].append((r.get("stages") or {}).get("model", {}).get("median_ms"))
@@ -308,8 +320,9 @@ def _stalled_pairs(args, ckpt: str, tmp: Path, row: dict) -> dict:
     n, pairs, first = row["performers"], [], None
     for k in range(max(1, args.stalled_rounds)):
         base = row if k == 0 else asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp,
-                                                       args.runner))
-        r = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner, stalled=True))
+                                                       args.runner, recv_buffer=args.recv_buffer))
+        r = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner, stalled=True,
+                                 recv_buffer=args.recv_buffer))
         first = first or r
         pairs.append({"server_p99_delta_ms": _delta(r, base, "server_ms_p99"),
                       "e2e_p99_delta_ms": _delta(r, base, "e2e_ms_p99")})
@@ -337,7 +350,9 @@ def _stage_row(r: dict) -> str:
 def _row(r: dict) -> str:
     return (f"{r['performers']:4d} performers: {r['fps_per_performer']:6.2f} fps each; "
             f"end-to-end median {r['e2e_ms_median']} ms, p99 {r['e2e_ms_p99']} ms; "
-            f"server (arrived -> encoded) median {r['server_ms_median']} ms, p99 {r['server_ms_p99']} ms")
+            f"server (arrived -> encoded) median {r['server_ms_median']} ms, p99 {r['server_ms_p99']} ms"
+            + (f"; the kernel dropped {r['kernel_dropped']} of {r['datagrams_sent']} datagrams"
+               if r.get("kernel_dropped") else ""))
 
 
 if __name__ == "__main__":

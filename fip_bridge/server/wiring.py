@@ -3,8 +3,8 @@ malformed-packet counts), the outputs out, both through their registries (no per
 here: ``sensors.registry`` and ``outputs.registry``).
 
 A mixin, not a class of its own, so ``Server`` keeps one set of state: it uses the server's
-``cfg``, ``clock``, ``engine``, ``stats``, ``parsers``, ``input_addrs``, ``outputs``,
-``_stop``, ``_ratelog``, ``_bad_seen``, ``_on_samples`` and ``command`` (``app.py``).
+``cfg``, ``clock``, ``engine``, ``stats``, ``parsers``, ``socket_stats``, ``input_addrs``,
+``outputs``, ``_stop``, ``_ratelog``, ``_bad_seen``, ``_on_samples`` and ``command`` (``app.py``).
 """
 
 from __future__ import annotations
@@ -28,8 +28,9 @@ class InputsOutputs:
         spec = input_spec(d["type"])
         parsers: list = []
         self.parsers[d["name"]] = parsers
+        self.socket_stats[d["name"]] = sock = {}
         conf = {**spec.defaults, **d, "clock": self.clock, "parsers": parsers,
-                "on_ready": lambda addr, n=d["name"]: self.input_addrs.__setitem__(n, addr),
+                "socket_stats": sock, "on_ready": lambda addr, n=d["name"]: self.input_addrs.__setitem__(n, addr),
                 "on_commands": lambda cmds, n=d["name"]: self._on_input_commands(n, cmds)}
         on_samples = self._assigning(d, parsers)
         while not self._stop.is_set():
@@ -243,14 +244,23 @@ class InputsOutputs:
                         pid, message or "no reason given")
 
     def _report_bad_input(self) -> None:
-        """Malformed packets and samples from unmapped sensors are counted where they are
-        dropped; say so in the log, at most every few seconds per input."""
+        """Malformed packets, samples from unmapped sensors and datagrams the kernel dropped
+        are counted where they are dropped; say so in the log, at most every few seconds per
+        input."""
         for name, parsers in self.parsers.items():
             bad = sum(p.stats.get("malformed", 0) for p in parsers)
             if bad > self._bad_seen.get(name, 0):
                 self._bad_seen[name] = bad
                 self._ratelog(f"malformed:{name}", "input %s: %d malformed packets so far (dropped)",
                               name, bad)
+        for name, sock in self.socket_stats.items():
+            lost = sock.get("kernel_dropped") or 0
+            if lost > self._bad_seen.get(f"kernel:{name}", 0):
+                self._bad_seen[f"kernel:{name}"] = lost
+                self._ratelog(f"kernel:{name}", "input %s: the kernel dropped %d datagrams so far: "
+                              "the server fell behind its sensors (receive buffer %d KiB; "
+                              "net.core.rmem_max caps it)", name, lost,
+                              sock.get("recv_buffer", 0) >> 10)
         unrouted = self.engine.stats["unrouted"]
         if unrouted > self._bad_seen.get("", 0):
             self._bad_seen[""] = unrouted
