@@ -30,6 +30,10 @@ def test_bench_server_reports_stages_and_survives_a_stalled_client(tmp_path):
     assert st["frames"] > 30 and set(STAGES) <= set(st)   # profiled frames: loose under load too
     assert st["model"]["median_ms"] > 0 and st["total"]["median_ms"] >= st["model"]["median_ms"]
     assert 0 < row["server_ms_median"] and 0 < row["e2e_ms_median"]
+    # every datagram the sender sent is accounted for: 2 performers, one packet each a frame
+    assert row["datagrams_sent"] >= 2 * 60 * 2 and row["datagrams_sent"] % 2 == 0
+    if sys.platform.startswith("linux"):   # read from /proc/net/udp: none lost at this load
+        assert row["kernel_dropped"] == 0
     (stall,) = out["stalled_client"]
     with_stalled = stall["with"]
     assert with_stalled["stalled_client"] is True
@@ -39,3 +43,15 @@ def test_bench_server_reports_stages_and_survives_a_stalled_client(tmp_path):
     # two pairs, each against its own baseline: the reported delta is their median
     assert stall["e2e_p99_delta_ms"] == round(sum(p["e2e_p99_delta_ms"] for p in stall["pairs"]) / 2, 3)
     assert out["targets"]["stalled_client_p99_delta_ms"] == 0.5
+
+
+def test_a_server_that_drops_its_input_is_not_sustained():
+    """Capacity counts a row only if the server kept up with its sensors: 60 fps from stale
+    samples while the kernel drops datagrams is not 60 Hz."""
+    from fip_bridge.server.bench import sustained_row
+    row = {"fps_per_performer": 59.9, "datagrams_sent": 9600, "kernel_dropped": 0}
+    assert sustained_row(row)
+    assert sustained_row({**row, "kernel_dropped": 96})            # 1 %: kept up
+    assert not sustained_row({**row, "kernel_dropped": 97})
+    assert not sustained_row({**row, "fps_per_performer": 56.9})
+    assert sustained_row({**row, "kernel_dropped": None})          # not Linux: fps alone

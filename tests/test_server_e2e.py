@@ -148,7 +148,7 @@ def test_a_stalled_clients_frames_are_encoded_after_a_reading_clients(tmp_path, 
     performers = [PerformerConfig(i, f"p{i}", dict(DEFAULT_MEASUREMENTS), default_sites(i))
                   for i in range(n_perf)]
     # every sample: the sender shares this loop with a server stepping 12 performers, and the
-    # input's 4 MiB receive buffer holds what arrives during a step (Linux's default 208 KiB
+    # input's 1 MiB receive buffer holds what arrives during a step (Linux's default 208 KiB
     # lost 39% of them on a 2 GHz Skylake)
     client, rec, cfg, server = asyncio.run(session(
         tmp_path, ckpt, {"type": "udp", "name": "udp", "port": 0}, send, 2 * N * 6 * n_perf,

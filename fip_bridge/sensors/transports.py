@@ -41,10 +41,12 @@ from .wire.conventions import Conventions
 
 MAX_PEERS = 64  # per-address parsers kept by a UDP input (the least recently heard dropped)
 POLL_S = 0.25   # how often parsers with timers (SlimeVR heartbeats) get ``poll(now)``
-# Bytes asked for each UDP input's kernel receive buffer. The default (208 KiB on Linux) holds
-# about 0.1 s of 32 performers' packets, so one slow step or GC pause on a slow CPU lost
-# datagrams; 4 MiB holds seconds. Linux caps the ask at net.core.rmem_max.
-RECV_BUFFER = 4 << 20
+# Bytes asked for each UDP input's kernel receive buffer. Linux's default (208 KiB, ~160 of our
+# datagrams: 0.08 s of 32 performers) lost datagrams whenever a step ran long on a slow CPU.
+# 1 MiB (the kernel books 2, ~1,600 datagrams) holds 0.8 s of 32 performers: enough for any
+# pause, and a server that cannot keep up lags by at most that before the kernel drops (and
+# the log says so). Linux caps the ask at net.core.rmem_max.
+RECV_BUFFER = 1 << 20
 LAN_HOST = "0.0.0.0"
 HOST_ENV = "FIP_BRIDGE_SENSOR_HOST"  # overrides the default (tests keep to 127.0.0.1)
 

@@ -13,7 +13,9 @@ frame) at 60 Hz and reads the frames back over the WebSocket. Per frame:
   (``FIP_BRIDGE_PROFILE``), median and p99, so a change is measured where it lands.
 
 Then the most performers sustained: N = 1, 16, 32, 48, 64, ... until the frames per second
-per performer fall below 95 % of 60 (57). Prints the machine, the load and the model used.
+per performer fall below 95 % of 60 (57) or the server falls behind its sensors (the kernel
+dropped over 1 % of the datagrams: frames still go out at 60 Hz, from stale samples). Prints
+the machine, the load and the model used.
 """
 
 from __future__ import annotations
@@ -59,7 +61,7 @@ def add_arguments(p) -> None:
                    help="also measure the first --performers count ROUNDS times each with the "
                    "server's keep_warm on and off, alternating: what it buys on this machine")
     p.add_argument("--recv-buffer", type=int, metavar="BYTES",
-                   help="the UDP input's recv_buffer (default: the input's own, 4 MiB); each "
+                   help="the UDP input's recv_buffer (default: the input's own, 1 MiB); each "
                    "row reports the datagrams the kernel dropped")
     p.add_argument("--json", action="store_true")
 
@@ -273,7 +275,7 @@ def run(args) -> int:
                 if not args.json:
                     print(_row(r), flush=True)
             tried.append(r)
-            if r["fps_per_performer"] < 0.95 * FPS:
+            if not sustained_row(r):
                 break
             sustained = n
             n += 16
@@ -291,6 +293,14 @@ def run(args) -> int:
               f"model: {model}; runner {args.runner}; threads {args.threads}")
         print(f"most performers sustained at 60 Hz: {sustained} (searched in steps of 16)")
     return 0
+
+
+def sustained_row(r: dict) -> bool:
+    """Did the server keep up: frames at 95 % of the rate, and no more than 1 % of the
+    sensors' datagrams lost in the kernel (a server that cannot read its input still steps
+    at 60 Hz, on stale samples)."""
+    lost = (r.get("kernel_dropped") or 0) / max(r.get("datagrams_sent") or 1, 1)
+    return r["fps_per_performer"] >= 0.95 * FPS and lost <= 0.01
 
 
 def _keep_warm_ab(args, ckpt: str, tmp: Path) -> dict:
