@@ -106,8 +106,8 @@ def _builtin() -> dict[str, InputSpec]:
                 "host": Option(host_address, host, "listen address (default: every interface, "
                                "so devices on the LAN reach it; 127.0.0.1: this machine only)"),
                 "recv_buffer": Option(number(1 << 16, 1 << 28, integer=True),
-                                      transports.RECV_BUFFER, "bytes asked for the kernel's receive buffer (Linux caps "
-                                      "it at net.core.rmem_max)")}
+                                      transports.RECV_BUFFER, "bytes asked for the kernel's "
+                                      "receive buffer (Linux caps it at net.core.rmem_max)")}
         return InputSpec(name, parser, transports.udp_transport(parser, port, per_peer),
                          parser.conventions, description, {"host": host, "port": port}, opts,
                          network=True)

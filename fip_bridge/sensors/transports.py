@@ -18,8 +18,8 @@ event loop; dropped when the key is absent). Transports never look inside the by
   handshakes arrive; a transport given no host keeps to 127.0.0.1), ``port`` (0: any free
   one), ``on_ready`` (called with the bound address), ``recv_buffer`` (bytes asked for the
   kernel's receive buffer, :data:`RECV_BUFFER`), ``socket_stats`` (a dict the transport
-  keeps ``recv_buffer``, what the kernel granted, and ``kernel_dropped``, datagrams the
-  kernel dropped because that buffer was full, in)
+  fills: ``recv_buffer``, the size the kernel granted, and ``kernel_dropped``, the
+  datagrams it dropped for want of room)
 - serial: ``port`` (device path), ``baudrate`` (115200), ``reconnect_s`` (0.5), ``on_ready``
   (called with the port path at start), ``on_status`` (called with ``"connected"`` /
   ``"disconnected"`` on every change)
