@@ -142,6 +142,7 @@ def test_a_flood_the_server_cannot_keep_up_with_is_counted_and_logged(tmp_path, 
     TOML: the kernel drops some, and the log says how many (the server fell behind its
     sensors) instead of the samples vanishing unseen; the server stays up."""
     ws_port, udp_port, n = free_port(), free_port(socket.SOCK_DGRAM), 30000
+    over_cap = 4 * int(open("/proc/sys/net/core/rmem_max").read())   # a second input asks this
     proc, _ = start_server(tmp_path, ckpt, f"""
 [server]
 port = {ws_port}
@@ -151,6 +152,12 @@ calibration_dir = ""
 type = "udp"
 port = {udp_port}
 recv_buffer = 65536
+
+[[input]]
+type = "udp"
+name = "big"
+port = {free_port(socket.SOCK_DGRAM)}
+recv_buffer = {min(over_cap, 1 << 28)}
 """)
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -168,3 +175,5 @@ recv_buffer = 65536
             for w in [line.split("the kernel dropped ")[1].split()[0]]]
     assert lost and 0 < lost[-1] < n, log[-2000:]
     assert "receive buffer 128 KiB" in log and "Traceback" not in log and rc in (0, 130)
+    if over_cap <= 1 << 28:   # the kernel's cap is below what "big" asked: said once, with the fix
+        assert log.count("input big: the kernel granted") == 1 and "net.core.rmem_max=" in log

@@ -71,6 +71,7 @@ def test_udp_datagrams_the_kernel_drops_are_counted_and_every_one_accounted_for(
         stop, task, port, got, config = await start_udp("udp", recv_buffer=65536,
                                                         socket_stats=sock_stats)
         assert 65536 <= sock_stats["recv_buffer"] < RECV_BUFFER   # what was asked, not the default
+        assert sock_stats["recv_buffer_asked"] == 65536 and not sock_stats["recv_buffer_capped"]
         with udp_client() as s:
             for seq in range(n):   # the loop cannot read while this runs: a long step
                 s.sendto(fipudp.encode_packet(seq, 0, [(k, (1, 0, 0, 0), (0, 0, 0), seq)
@@ -80,6 +81,19 @@ def test_udp_datagrams_the_kernel_drops_are_counted_and_every_one_accounted_for(
         await task
         assert sock_stats["kernel_dropped"] > 0 and len(got.samples) % 6 == 0
         assert config["parsers"][0].stats["malformed"] == 0
+    asyncio.run(main())
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux's rmem_max cap")
+def test_a_receive_buffer_over_the_kernels_cap_is_flagged():
+    rmem_max = int(Path("/proc/sys/net/core/rmem_max").read_text())
+
+    async def main():
+        sock_stats = {}
+        stop, task, *_ = await start_udp("udp", recv_buffer=4 * rmem_max, socket_stats=sock_stats)
+        stop.set()
+        await task
+        assert sock_stats["recv_buffer_capped"] and sock_stats["recv_buffer"] == 2 * rmem_max
     asyncio.run(main())
 
 

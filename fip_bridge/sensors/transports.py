@@ -18,7 +18,8 @@ event loop; dropped when the key is absent). Transports never look inside the by
   handshakes arrive; a transport given no host keeps to 127.0.0.1), ``port`` (0: any free
   one), ``on_ready`` (called with the bound address), ``recv_buffer`` (bytes asked for the
   kernel's receive buffer, :data:`RECV_BUFFER`), ``socket_stats`` (a dict the transport
-  fills: ``recv_buffer``, the size the kernel granted, and ``kernel_dropped``, the
+  fills: ``recv_buffer``, the size the kernel granted, ``recv_buffer_asked``,
+  ``recv_buffer_capped``, whether it granted less than asked, and ``kernel_dropped``, the
   datagrams it dropped for want of room)
 - serial: ``port`` (device path), ``baudrate`` (115200), ``reconnect_s`` (0.5), ``on_ready``
   (called with the port path at start), ``on_status`` (called with ``"connected"`` /
@@ -30,6 +31,7 @@ from __future__ import annotations
 import asyncio
 import os
 import socket
+import sys
 import threading
 import time
 from collections import OrderedDict
@@ -47,6 +49,7 @@ POLL_S = 0.25   # how often parsers with timers (SlimeVR heartbeats) get ``poll(
 # pause, and a server that cannot keep up lags by at most that before the kernel drops (and
 # the log says so). Linux caps the ask at net.core.rmem_max.
 RECV_BUFFER = 1 << 20
+_LINUX = sys.platform.startswith("linux")
 LAN_HOST = "0.0.0.0"
 HOST_ENV = "FIP_BRIDGE_SENSOR_HOST"  # overrides the default (tests keep to 127.0.0.1)
 
@@ -120,7 +123,9 @@ def udp_transport(parser_cls, default_port: int, per_peer: bool = False):
             lambda: _Datagrams(config, parser_cls, per_peer, on_samples), local_addr=(host, port))
         sock, stats = transport.get_extra_info("socket"), config.get("socket_stats", {})
         want = int(config.get("recv_buffer", RECV_BUFFER))
-        stats["recv_buffer"] = set_receive_buffer(sock, want)
+        stats["recv_buffer"], stats["recv_buffer_asked"] = set_receive_buffer(sock, want), want
+        # Linux books twice what it grants; less than that is its net.core.rmem_max cap
+        stats["recv_buffer_capped"] = stats["recv_buffer"] < want * (2 if _LINUX else 1)
         try:
             if "on_ready" in config:
                 config["on_ready"](transport.get_extra_info("sockname"))
