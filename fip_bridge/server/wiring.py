@@ -256,10 +256,10 @@ class InputsOutputs:
         for name, sock in self.socket_stats.items():
             if sock.get("recv_buffer_capped") and f"capped:{name}" not in self._bad_seen:
                 self._bad_seen[f"capped:{name}"] = 1
-                log.warning("input %s: the kernel granted a %d KiB receive buffer, less than "
-                            "recv_buffer asks: raise its cap (Linux: sudo sysctl -w "
-                            "net.core.rmem_max=%d)", name, sock["recv_buffer"] >> 10,
-                            sock["recv_buffer_asked"])
+                log.info("input %s: the kernel granted a %d KiB receive buffer, less than "
+                         "recv_buffer asks (its cap; Linux: sudo sysctl -w "
+                         "net.core.rmem_max=%d lifts it)", name, sock["recv_buffer"] >> 10,
+                         sock["recv_buffer_asked"])
             lost = sock.get("kernel_dropped") or 0
             if lost > self._bad_seen.get(f"kernel:{name}", 0):
                 self._bad_seen[f"kernel:{name}"] = lost
