@@ -12,6 +12,7 @@ import struct
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import msgpack
 import pytest
@@ -132,9 +133,6 @@ async def _drive(ws_port: int, osc_port: int):
     return before, after, refused
 
 
-if __name__ == "__main__":
-    sys.exit(pytest.main([os.path.abspath(__file__), "-q", "-p", "no:cacheprovider"]))
-
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/net/udp is Linux's")
 def test_a_flood_the_server_cannot_keep_up_with_is_counted_and_logged(tmp_path, ckpt):
@@ -142,7 +140,7 @@ def test_a_flood_the_server_cannot_keep_up_with_is_counted_and_logged(tmp_path, 
     TOML: the kernel drops some, and the log says how many (the server fell behind its
     sensors) instead of the samples vanishing unseen; the server stays up."""
     ws_port, udp_port, n = free_port(), free_port(socket.SOCK_DGRAM), 30000
-    over_cap = 4 * int(open("/proc/sys/net/core/rmem_max").read())   # a second input asks this
+    over_cap = 4 * int(Path("/proc/sys/net/core/rmem_max").read_text())   # a second input asks this
     proc, _ = start_server(tmp_path, ckpt, f"""
 [server]
 port = {ws_port}
@@ -171,9 +169,14 @@ recv_buffer = {min(over_cap, 1 << 28)}
         assert proc.poll() is None, log[-2000:]
     finally:
         rc = interrupt(proc)
+    log = (tmp_path / "stderr.log").read_text()   # whole, now that the server has stopped
     lost = [int(w) for line in log.splitlines() if "the kernel dropped" in line
             for w in [line.split("the kernel dropped ")[1].split()[0]]]
     assert lost and 0 < lost[-1] < n, log[-2000:]
     assert "receive buffer 128 KiB" in log and "Traceback" not in log and rc in (0, 130)
     if over_cap <= 1 << 28:   # the kernel's cap is below what "big" asked: said once, with the fix
         assert log.count("input big: the kernel granted") == 1 and "net.core.rmem_max=" in log
+
+
+if __name__ == "__main__":
+    sys.exit(pytest.main([os.path.abspath(__file__), "-q", "-p", "no:cacheprovider"]))
