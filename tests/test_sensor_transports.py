@@ -76,7 +76,8 @@ def test_udp_datagrams_the_kernel_drops_are_counted_and_every_one_accounted_for(
             for seq in range(n):   # the loop cannot read while this runs: a long step
                 s.sendto(fipudp.encode_packet(seq, 0, [(k, (1, 0, 0, 0), (0, 0, 0), seq)
                                                        for k in range(6)]), ("127.0.0.1", port))
-            await until(lambda: len(got.samples) // 6 + (sock_stats.get("kernel_dropped") or 0) == n)
+            lost = lambda: sock_stats.get("kernel_dropped") or 0   # noqa: E731
+            await until(lambda: len(got.samples) // 6 + lost() == n)
         stop.set()
         await task
         assert sock_stats["kernel_dropped"] > 0 and len(got.samples) % 6 == 0

@@ -168,9 +168,10 @@ def kernel_drops(sock=None, port: int | None = None) -> int | None:
         except OSError:
             continue
         for r in rows:
+            if len(r) < 13:   # not the table's row format: nothing to read
+                continue
             try:
-                mine = r[9] == inode if inode else int(r[1].rsplit(":", 1)[1], 16) == port
-                if len(r) >= 13 and mine:
+                if r[9] == inode if inode else int(r[1].rsplit(":", 1)[1], 16) == port:
                     return int(r[12])
             except ValueError:
                 continue

@@ -30,7 +30,8 @@ class InputsOutputs:
         self.parsers[d["name"]] = parsers
         self.socket_stats[d["name"]] = sock = {}
         conf = {**spec.defaults, **d, "clock": self.clock, "parsers": parsers,
-                "socket_stats": sock, "on_ready": lambda addr, n=d["name"]: self.input_addrs.__setitem__(n, addr),
+                "socket_stats": sock,
+                "on_ready": lambda addr, n=d["name"]: self.input_addrs.__setitem__(n, addr),
                 "on_commands": lambda cmds, n=d["name"]: self._on_input_commands(n, cmds)}
         on_samples = self._assigning(d, parsers)
         while not self._stop.is_set():
