@@ -250,10 +250,10 @@ measurements = { sex = 1, height = 1.64, arm = 0.5, leg = 0.8 }
     assert p.id == 3 and p.measurements["sex"] == 1.0
     assert p.site_of("udp", "7:left_forearm") == 0 and p.site_of("osc", "head") == 4
     assert p.site_of("osc", "7:left_forearm") is None
-    from fip_bridge.sensors.transports import sensor_host
+    from fip_bridge.sensors.transports import RECV_BUFFER, sensor_host
     # the udp input's own options fill in its defaults: every interface unless told
     assert cfg.inputs == [{"type": "udp", "port": 9770, "name": "udp", "host": sensor_host(),
-                           "performer": 0}]
+                           "performer": 0, "recv_buffer": RECV_BUFFER}]
 
     class Args:
         host, port, token, fps, calibration_dir, translation = None, 9100, None, None, None, True
@@ -263,7 +263,7 @@ measurements = { sex = 1, height = 1.64, arm = 0.5, leg = 0.8 }
     cfg2 = apply_overrides(cfg, Args)
     assert cfg2.port == 9100 and cfg2.translation and cfg.port == 9000
     assert cfg2.inputs[-1] == {"type": "osc", "port": 9771, "name": "o2", "host": sensor_host(),
-                               "performer": 0}
+                               "performer": 0, "recv_buffer": RECV_BUFFER}
     assert cfg2.outputs[-1]["port"] == 39540 and cfg2.outputs[-1]["rate_hz"] == 60.0
     assert parse_spec("replay:path=a.fiprec,loop=true,speed=2.5") == {
         "type": "replay", "path": "a.fiprec", "loop": True, "speed": 2.5}
