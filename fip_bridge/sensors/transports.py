@@ -43,6 +43,7 @@ from .wire.conventions import Conventions
 
 MAX_PEERS = 64  # per-address parsers kept by a UDP input (the least recently heard dropped)
 POLL_S = 0.25   # how often parsers with timers (SlimeVR heartbeats) get ``poll(now)``
+DROPS_POLLS = 4  # read the kernel's drop count every 4th poll (1 s): /proc costs ~0.2 ms
 # Bytes asked for each UDP input's kernel receive buffer. Linux's default (208 KiB, ~160 of our
 # datagrams: 0.08 s of 32 performers) lost datagrams whenever a step ran long on a slow CPU.
 # 1 MiB (the kernel books 2, ~1,600 datagrams) holds 0.8 s of 32 performers: enough for any
@@ -126,6 +127,7 @@ def udp_transport(parser_cls, default_port: int, per_peer: bool = False):
         stats["recv_buffer"], stats["recv_buffer_asked"] = set_receive_buffer(sock, want), want
         # Linux books twice what it grants; less than that is its net.core.rmem_max cap
         stats["recv_buffer_capped"] = stats["recv_buffer"] < want * (2 if _LINUX else 1)
+        polls = 0
         try:
             if "on_ready" in config:
                 config["on_ready"](transport.get_extra_info("sockname"))
@@ -134,7 +136,9 @@ def udp_transport(parser_cls, default_port: int, per_peer: bool = False):
                     await asyncio.wait_for(stop.wait(), POLL_S)
                 except asyncio.TimeoutError:
                     proto.poll()
-                    stats["kernel_dropped"] = kernel_drops(sock)
+                    polls += 1
+                    if polls % DROPS_POLLS == 0:
+                        stats["kernel_dropped"] = kernel_drops(sock)
         finally:
             transport.close()
 
