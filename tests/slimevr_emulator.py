@@ -1,25 +1,28 @@
-"""An emulated set of SlimeVR trackers, as a separate process, written from the SlimeVR
-tracker protocol (UDP, big-endian; not from fip-bridge's parser, which it must not import):
+"""An emulated set of SlimeVR trackers, as a separate process, written from the tracker
+firmware's source (SlimeVR-Tracker-ESP) and SlimeVR-Server's reading of it, never from
+fip-bridge's parser: it imports nothing from fip_bridge and holds its own numbers.
 
 - every packet: i32 type, i64 packet number (+1 per packet per tracker);
 - 3 handshake: i32 board, i32 IMU, i32 MCU, 3 x i32 IMU info, i32 protocol version (the
   firmware's PROTOCOL_VERSION), u8 length + firmware version string, 6-byte MAC; repeated
-  until the server answers with a packet whose first byte is 3 and that holds "Hey OVR =D";
+  until the server answers with a packet whose first byte is 3 and that holds "Hey OVR =D"
+  (``src/network/connection.cpp``: ``sendTrackerDiscovery``, ``searchForServer``);
 - 15 sensor info: u8 sensor id, u8 state, u8 IMU type, u16 config, u8 rest calibration,
-  u8 sensor position (SolarXR BodyPart: 1 head, 5 hip, 8/9 left/right lower leg,
-  14/15 left/right lower arm), u8 data type;
+  u8 sensor position, u8 data type (``src/network/packets.h``: ``SensorInfoPacket``), the
+  position numbered as ``src/sensors/sensorposition.h`` does (SENSOR_POSITION below);
 - 22 feature flags (protocol 22 only): the tracker's flags; a server that answers with its
   own 22 and bit 0 set accepts bundles (100: repeated u16 length + packet without number);
 - 17 rotation: u8 sensor id, u8 data type 1, f32 x y z w, u8 accuracy; 4 acceleration:
-  f32 x y z (m/s^2, gravity-free, sensor frame), u8 sensor id. Protocol 21 (firmware
-  v0.6.3 - v0.7.2) sends that acceleration in a frame turned +90 deg about the sensor's Z
-  from the rotation's (SlimeVR-Server turns it back by -90 deg for protocol < 22);
+  f32 x y z (m/s^2, gravity-free), u8 sensor id. Both as ``src/sensors/sensor.cpp`` makes
+  them (:func:`firmware_wire`): the rotation sent is ``r * o`` with ``o`` the board's
+  ``sensorOffset`` (a turn about Z by IMU_ROTATION), the acceleration the IMU-axes one as read
+  (protocol 21, released firmware) or ``o a o^-1`` (protocol 22, firmware master);
 - the server's heartbeat (type 1) is answered with a heartbeat (type 0).
 
 Motion (known, so tests can check it): tracker k turns about a fixed axis by
 ``0.5 sin(2 pi 0.7 t + k)`` rad and moves along a fixed world axis by
 ``0.05 sin(2 pi 1.1 t + k)`` m, in a right-handed Z-up world; :func:`state` gives the
-orientation (sensor -> world, xyzw) and the world acceleration.
+orientation of the tracker's rotation frame (-> world, xyzw) and the world acceleration.
 
     python tests/slimevr_emulator.py --server 127.0.0.1:6969 --protocol 22 --seconds 10
 """
@@ -34,23 +37,66 @@ import struct
 import sys
 import time
 
-POSITIONS = {"head": 1, "hip": 5, "left_lower_arm": 14, "right_lower_arm": 15,
-             "left_lower_leg": 8, "right_lower_leg": 9}
-ORDER = ("head", "hip", "left_lower_arm", "right_lower_arm", "left_lower_leg", "right_lower_leg")
+# SlimeVR-Tracker-ESP src/sensors/sensorposition.h, enum class SensorPosition (the ids
+# SlimeVR-Server's TrackerPosition.getById reads, TrackerPosition.kt).
+SENSOR_POSITION = {
+    "POSITION_NO": 0, "POSITION_HEAD": 1, "POSITION_NECK": 2, "POSITION_UPPER_CHEST": 3,
+    "POSITION_CHEST": 4, "POSITION_WAIST": 5, "POSITION_HIP": 6,
+    "POSITION_LEFT_UPPER_LEG": 7, "POSITION_RIGHT_UPPER_LEG": 8,
+    "POSITION_LEFT_LOWER_LEG": 9, "POSITION_RIGHT_LOWER_LEG": 10,
+    "POSITION_LEFT_FOOT": 11, "POSITION_RIGHT_FOOT": 12,
+    "POSITION_LEFT_LOWER_ARM": 13, "POSITION_RIGHT_LOWER_ARM": 14,
+    "POSITION_LEFT_UPPER_ARM": 15, "POSITION_RIGHT_UPPER_ARM": 16,
+    "POSITION_LEFT_HAND": 17, "POSITION_RIGHT_HAND": 18,
+    "POSITION_LEFT_SHOULDER": 19, "POSITION_RIGHT_SHOULDER": 20,
+    "POSITION_LEFT_THUMB_PROXIMAL": 21, "POSITION_RIGHT_LITTLE_DISTAL": 50,
+}
+# The six trackers a FIP set is: tracker k announces ORDER[k].
+ORDER = ("POSITION_HEAD", "POSITION_HIP", "POSITION_LEFT_LOWER_ARM", "POSITION_RIGHT_LOWER_ARM",
+         "POSITION_LEFT_LOWER_LEG", "POSITION_RIGHT_LOWER_LEG")
+# SlimeVR-Tracker-ESP src/consts.h: IMU_ROTATION values (radians about Z); boards default DEG_270.
+DEG = {"DEG_0": 0.0, "DEG_90": -math.pi / 2, "DEG_180": math.pi, "DEG_270": math.pi / 2}
 HEAD = struct.Struct(">iq")
 
 
 def quat_rotate(q, v):
-    """Rotate v by the unit quaternion q = (x, y, z, w)."""
+    """Rotate v by the unit quaternion q = (x, y, z, w): q v q^-1 (the firmware's
+    ``Quat::sandwich``, lib/math/quat.cpp)."""
     x, y, z, w = q
     tx, ty, tz = 2 * (y * v[2] - z * v[1]), 2 * (z * v[0] - x * v[2]), 2 * (x * v[1] - y * v[0])
     return (v[0] + w * tx + y * tz - z * ty, v[1] + w * ty + z * tx - x * tz,
             v[2] + w * tz + x * ty - y * tx)
 
 
+def quat_mul(a, b):
+    """Hamilton product a * b of (x, y, z, w) quaternions (the firmware's ``Quat::operator*``)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by + ay * bw + az * bx - ax * bz,
+            aw * bz + az * bw + ax * by - ay * bx, aw * bw - ax * bx - ay * by - az * bz)
+
+
+def sensor_offset(imu_rotation: str):
+    """``Quat(Vector3(0, 0, 1), IMU_ROTATION)`` (src/sensors/sensor.h)."""
+    a = DEG[imu_rotation]
+    return (0.0, 0.0, math.sin(a / 2), math.cos(a / 2))
+
+
+def firmware_wire(q_frame, acc_frame, protocol: int, imu_rotation: str = "DEG_270"):
+    """What the firmware puts on the wire for a tracker whose rotation frame is at ``q_frame``
+    (-> world) with acceleration ``acc_frame`` in that frame: the fusion's ``r`` (IMU -> world)
+    is ``q_frame o^-1`` and the IMU reads ``o acc o^-1``; ``setFusedRotation`` sends ``r * o``,
+    ``setAcceleration`` sends the IMU reading as is (protocol 21) or ``o a o^-1`` (22)."""
+    o = sensor_offset(imu_rotation)
+    o_inv = (-o[0], -o[1], -o[2], o[3])
+    r = quat_mul(q_frame, o_inv)
+    a_imu = quat_rotate(o, acc_frame)
+    return quat_mul(r, o), (a_imu if protocol < 22 else quat_rotate(o, a_imu))
+
+
 def state(k: int, t: float):
-    """-> (orientation xyzw sensor -> Z-up world, world acceleration m/s^2, sensor-frame
-    acceleration m/s^2) of tracker k at time t."""
+    """-> (orientation xyzw of the tracker's rotation frame -> Z-up world, world acceleration
+    m/s^2, the acceleration in the rotation's frame m/s^2) of tracker k at time t."""
     axis = (math.sin(k + 1.0), math.cos(2.0 * k + 1.0), 0.6)
     n = math.sqrt(sum(a * a for a in axis))
     axis = tuple(a / n for a in axis)
@@ -74,20 +120,16 @@ def sequence_state(k: int, t: float, delay: float, window: float):
     return (0.0, 0.0, math.sin(ang / 2), math.cos(ang / 2)), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
 
 
-def wire_acceleration(acc_sensor, protocol: int):
-    """What the firmware puts on the wire: protocol < 22 turns it +90 deg about Z."""
-    x, y, z = acc_sensor
-    return (-y, x, z) if protocol < 22 else (x, y, z)
-
-
 def handshake(number: int, mac: bytes, protocol: int, firmware: str) -> bytes:
     fw = firmware.encode()
     return (HEAD.pack(3, number) + struct.pack(">7i", 4, 8, 2, 0, 0, 0, protocol)
             + bytes((len(fw),)) + fw + mac)
 
 
-def sensor_info(number: int, sensor_id: int, position: int) -> bytes:
-    return HEAD.pack(15, number) + struct.pack(">BBBHBBB", sensor_id, 1, 8, 0, 1, position, 1)
+def sensor_info(number: int, sensor_id: int, position: int, tps: bool = False) -> bytes:
+    """``tps``: master's packet also ends with two f32 rates (``SensorInfoPacket``)."""
+    return (HEAD.pack(15, number) + struct.pack(">BBBHBBB", sensor_id, 1, 8, 0, 1, position, 1)
+            + (struct.pack(">ff", 100.0, 100.0) if tps else b""))
 
 
 def rotation_body(sensor_id: int, q) -> bytes:
@@ -109,7 +151,8 @@ def bundle(number: int, bodies) -> bytes:
 
 class Tracker:
     def __init__(self, k: int, server, protocol: int, bundles: bool, position: str | None,
-                 sequence: tuple[float, float] | None = None):
+                 sequence: tuple[float, float] | None = None, imu_rotation: str = "DEG_270"):
+        self.imu_rotation = imu_rotation
         self.sequence = sequence
         self.k, self.server, self.protocol = k, server, protocol
         self.want_bundles, self.bundles = bundles and protocol >= 22, False
@@ -139,8 +182,8 @@ class Tracker:
             if data[:1] == b"\x03" and b"Hey OVR =D" in data:
                 if not self.connected:
                     self.connected = True
-                    code = POSITIONS.get(self.position, 0)
-                    self.send(sensor_info(self.next(), 0, code))
+                    code = SENSOR_POSITION[self.position or "POSITION_NO"]
+                    self.send(sensor_info(self.next(), 0, code, tps=self.protocol >= 22))
                     if self.protocol >= 22:   # tell the server what this firmware can do
                         self.send(HEAD.pack(22, self.next()) + b"\x01")
             elif len(data) >= 12 and HEAD.unpack_from(data)[0] == 1:
@@ -155,7 +198,8 @@ class Tracker:
             return
         q, _, acc = (state(self.k, t) if self.sequence is None
                      else sequence_state(self.k, t, *self.sequence))
-        bodies = (rotation_body(0, q), acceleration_body(0, wire_acceleration(acc, self.protocol)))
+        q, acc = firmware_wire(q, acc, self.protocol, self.imu_rotation)
+        bodies = (rotation_body(0, q), acceleration_body(0, acc))
         if self.bundles:
             self.send(bundle(self.next(), bodies))
         else:
@@ -172,13 +216,15 @@ def main() -> None:
     ap.add_argument("--no-positions", action="store_true", help="announce no body position")
     ap.add_argument("--sequence", type=float, nargs=2, metavar=("DELAY", "WINDOW"),
                     help="move one tracker at a time (tracker k in [DELAY + k WINDOW, +WINDOW))")
+    ap.add_argument("--imu-rotation", choices=sorted(DEG), default="DEG_270",
+                    help="the boards' IMU_ROTATION (firmware default DEG_270)")
     ap.add_argument("--rate", type=float, default=60.0)
     ap.add_argument("--seconds", type=float, default=10.0)
     args = ap.parse_args()
     host, _, port = args.server.rpartition(":")
     trackers = [Tracker(k, (host, int(port)), args.protocol, not args.no_bundles,
                         None if args.no_positions else ORDER[k % len(ORDER)],
-                        tuple(args.sequence) if args.sequence else None)
+                        tuple(args.sequence) if args.sequence else None, args.imu_rotation)
                 for k in range(args.trackers)]
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))   # say how it went when stopped
     t0, n = time.monotonic(), 0

@@ -35,6 +35,8 @@ from .wire.osc import OscParser
 from .wire.serial_frame import FrameParser
 from .wire.serial_line import LineParser
 from .wire.slimevr import SlimeVRParser
+from .wire.slimevr_accel import (ACC_FRAMES, DEFAULT_IMU_ROTATION, check_acc_frame,
+                                 check_imu_rotation)
 
 GROUP = "fip_bridge.inputs"
 log = logging.getLogger(__name__)
@@ -51,6 +53,14 @@ def conventions_table(v):
                          f"{', '.join(f.name for f in fields(Conventions))}") from None
     return v
 
+
+SLIMEVR_OPTIONS = {   # the acceleration frame by firmware: wire/slimevr_accel.py
+    "acc_frame": Option(check_acc_frame, "auto", f"{'|'.join(ACC_FRAMES)}: the frame trackers "
+                        "send acceleration in (auto: released firmware below protocol 22, "
+                        "firmware master from 22)"),
+    "imu_rotation": Option(check_imu_rotation, DEFAULT_IMU_ROTATION,
+                           "the boards' IMU_ROTATION, DEG_0/90/180/270 as 0/90/180/270"),
+}
 
 COMMON_OPTIONS = {
     "name": Option(text, help="the instance name samples carry (default: the type)"),
@@ -100,14 +110,15 @@ def _builtin() -> dict[str, InputSpec]:
         return InputSpec(name, parser, transports.serial_transport(parser), parser.conventions,
                          description, {"baudrate": 115200}, opts)
 
-    def udp_input(name, parser, port, description, per_peer=False):
+    def udp_input(name, parser, port, description, per_peer=False, extra=None):
         host = transports.sensor_host()
         opts = {"port": Option(port_number, port, "the UDP port to listen on"),
                 "host": Option(host_address, host, "listen address (default: every interface, "
                                "so devices on the LAN reach it; 127.0.0.1: this machine only)"),
                 "recv_buffer": Option(number(1 << 16, 1 << 28, integer=True),
                                       transports.RECV_BUFFER, "bytes asked for the kernel's "
-                                      "receive buffer (Linux caps it at net.core.rmem_max)")}
+                                      "receive buffer (Linux caps it at net.core.rmem_max)"),
+                **(extra or {})}
         return InputSpec(name, parser, transports.udp_transport(parser, port, per_peer),
                          parser.conventions, description, {"host": host, "port": port}, opts,
                          network=True)
@@ -116,7 +127,8 @@ def _builtin() -> dict[str, InputSpec]:
         serial_input("serial", LineParser, "serial lines: site,qw,qx,qy,qz,ax,ay,az[,t_ms]"),
         serial_input("serial-frame", FrameParser, "framed binary serial protocol with CRC-16"),
         udp_input("udp", FipUdpParser, 9770, "fip-bridge UDP packet, 1-6 sensors"),
-        udp_input("slimevr", SlimeVRParser, 6969, "SlimeVR trackers (UDP)", per_peer=True),
+        udp_input("slimevr", SlimeVRParser, 6969, "SlimeVR trackers (UDP)", per_peer=True,
+                  extra=SLIMEVR_OPTIONS),
         udp_input("osc", OscParser, 9771, "OSC /fip/<performer>/<site>"),
     ]
     return {s.name: s for s in specs}

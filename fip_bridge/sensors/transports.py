@@ -63,6 +63,8 @@ def sensor_host() -> str:
 
 def _parser(config: dict, parser_cls, **kw):
     conv = config.get("conventions")
+    # a parser's own options (SlimeVR's acc_frame, ...), checked where the config was read
+    kw.update({k: config[k] for k in getattr(parser_cls, "config_keys", ()) if k in config})
     p = parser_cls(config.get("name"), Conventions(**conv) if conv else None, **kw)
     if "parsers" in config:
         config["parsers"].append(p)

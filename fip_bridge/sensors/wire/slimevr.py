@@ -11,18 +11,19 @@ dropped (SlimeVR-Server's rule; a handshake resets it). Handled packets:
   tracker answers and which keeps it from timing out (3 s). Time comes from outside: ``feed``'s
   receive time and ``poll(t)``, which the transport calls a few times a second.
 - 15 sensor info: u8 sensor id, u8 status, u8 IMU type, u16 sensor config, u8 rest
-  calibration done, u8 sensor position (SolarXR's BodyPart numbers: 1 head, 5 hip,
-  8/9 left/right lower leg, 14/15 left/right lower arm, ...), u8 data type; older firmware
-  stops after the status. Acknowledged with i32 15, u8 id, u8 status. A position FIP uses
-  lands in ``announced`` (device -> site), which zero-config site assignment reads.
+  calibration done, u8 sensor position (the firmware's ``SensorPosition`` numbers:
+  ``slimevr_positions.py``), u8 data type; older firmware stops after the status. Acknowledged
+  with i32 15, u8 id, u8 status. A position FIP uses lands in ``announced`` (device -> site),
+  which zero-config site assignment reads; every position is named in ``positions``.
 - 22 feature flags: answered with the server's flags (i32 22, i64 0, byte 0x03: bundles and
   compact bundles supported), after which trackers may bundle their packets.
 - 17 rotation data: u8 sensor id, u8 data type (1 normal; 2 correction, ignored),
   f32 x y z w, u8 accuracy.
-- 4 acceleration: f32 x y z, u8 sensor id (m/s^2, gravity removed, sensor frame). Protocol
-  21 and older (firmware v0.6.3 - v0.7.2) send it in a frame turned +90 deg about the
-  sensor's Z from the rotation's; as SlimeVR-Server does for protocol < 22, it is turned
-  back by -90 deg about Z, (x, y, z) -> (y, -x, z), so it is in the rotation's frame.
+- 4 acceleration: f32 x y z, u8 sensor id (m/s^2, gravity removed). Its frame depends on the
+  firmware and the board's IMU_ROTATION (``slimevr_accel.py``: released firmware, protocol
+  <= 21, sends the IMU's axes; master, protocol 22, turns them by the mounting once more); it
+  is turned into the rotation's frame as the ``acc_frame`` and ``imu_rotation`` options say
+  (default: by protocol, for the firmware's default DEG_270).
 - 23 rotation and acceleration: u8 sensor id, i16 x y z w / 32768, i16 ax ay az / 128.
 - 100 bundle: repeated (u16 length, packet without its number); 101 bundle v2: repeated
   (u8 length, u8 type, payload).
@@ -42,6 +43,8 @@ import struct
 
 from ..sample import SensorSample
 from .conventions import Conventions, WireParser
+from .slimevr_accel import DEFAULT_IMU_ROTATION, acc_turn, turn
+from .slimevr_positions import FIP_SITES, position_name
 
 HANDSHAKE_REPLY = (b"\x03" + b"Hey OVR =D 5").ljust(64, b"\x00")
 HEARTBEAT = struct.pack(">iq", 1, 0)
@@ -57,17 +60,6 @@ _ROTACC = struct.Struct(">B7h")
 
 T_HANDSHAKE, T_ACC, T_SENSOR_INFO, T_FEATURES, T_ROT, T_ROTACC = 3, 4, 15, 22, 17, 23
 T_BUNDLE, T_BUNDLE2 = 100, 101
-ACC_FRAME_FIXED = 22        # the first protocol whose acceleration is in the rotation's frame
-# SlimeVR's sensor positions (SolarXR BodyPart) -> name; those FIP has a site for -> the site.
-BODY_PARTS = {0: "none", 1: "head", 2: "neck", 3: "chest", 4: "waist", 5: "hip",
-              6: "left_upper_leg", 7: "right_upper_leg", 8: "left_lower_leg",
-              9: "right_lower_leg", 10: "left_foot", 11: "right_foot", 14: "left_lower_arm",
-              15: "right_lower_arm", 16: "left_upper_arm", 17: "right_upper_arm",
-              18: "left_hand", 19: "right_hand", 20: "left_shoulder", 21: "right_shoulder",
-              22: "upper_chest", 23: "left_hip", 24: "right_hip"}
-FIP_SITES = {"head": "head", "hip": "pelvis", "left_lower_arm": "left_forearm",
-             "right_lower_arm": "right_forearm", "left_lower_leg": "left_shank",
-             "right_lower_leg": "right_shank"}
 
 
 class SlimeVRParser(WireParser):
@@ -75,10 +67,15 @@ class SlimeVRParser(WireParser):
     conventions = Conventions(quat_order="xyzw", world="zup", acc_frame="sensor",
                               acc_units="m/s^2", gravity_included=False)
 
+    config_keys = ("acc_frame", "imu_rotation")   # input options the transport passes on
+
     def __init__(self, input_name: str | None = None, conventions: Conventions | None = None,
-                 fallback_id: str = "tracker"):
+                 fallback_id: str = "tracker", acc_frame: str = "auto",
+                 imu_rotation: int = DEFAULT_IMU_ROTATION):
         super().__init__(input_name, conventions)
         self.fallback_id = fallback_id
+        self.acc_frame, self.imu_rotation = acc_frame, imu_rotation
+        self._turn = acc_turn(acc_frame, 0, imu_rotation)   # checks both; redone per handshake
         self.mac: str | None = None          # None until the handshake
         self.firmware = ""
         self.protocol = 0                     # from the handshake; 0: not sent (old firmware)
@@ -142,6 +139,7 @@ class SlimeVRParser(WireParser):
         # Lenient like SlimeVR-Server: old firmware sends less; without a MAC the fallback id.
         mac = b""
         self.protocol = _HANDSHAKE.unpack_from(body)[6] if len(body) >= _HANDSHAKE.size else 0
+        self._turn = acc_turn(self.acc_frame, self.protocol, self.imu_rotation)
         if len(body) > _HANDSHAKE.size:
             n = body[_HANDSHAKE.size]
             fw_end = _HANDSHAKE.size + 1 + n
@@ -217,14 +215,11 @@ class SlimeVRParser(WireParser):
             self._count("ignored_packets")
 
     def _acc_frame(self, acc: tuple) -> tuple:
-        """Acceleration in the rotation's sensor frame: protocol < 22 turned by -90 deg about Z."""
-        if self.protocol >= ACC_FRAME_FIXED:
-            return acc
-        x, y, z = acc
-        return (y, -x, z)
+        """Acceleration in the rotation's sensor frame (the turn ``slimevr_accel`` chose)."""
+        return turn(self._turn, acc)
 
     def _position(self, sid: int, code: int) -> None:
-        part = BODY_PARTS.get(code, "none")
+        part = position_name(code)
         self.positions[sid] = part
         device = f"{self.mac}:{sid}"
         if part in FIP_SITES:
@@ -251,7 +246,8 @@ class SlimeVRParser(WireParser):
 
 def encode_handshake(number: int, mac: bytes, firmware: str = "fip-bridge-sim",
                      build: int = 22, board: int = 0, imu: int = 0, mcu: int = 0) -> bytes:
-    """``build``: the protocol version (21: acceleration in the turned frame)."""
+    """``build``: the protocol version (it decides the acceleration frame a parser with
+    ``acc_frame="auto"`` assumes)."""
     fw = firmware.encode("ascii")
     return (_HEAD.pack(T_HANDSHAKE, number) + _HANDSHAKE.pack(board, imu, mcu, 0, 0, 0, build)
             + bytes((len(fw),)) + fw + bytes(mac))
@@ -267,6 +263,6 @@ def encode_acceleration(number: int, sensor_id: int, acc) -> bytes:
 
 def encode_sensor_info(number: int, sensor_id: int, position: int, status: int = 1,
                        imu: int = 0) -> bytes:
-    """Packet 15 as the firmware lays it out (``position``: a ``BODY_PARTS`` number)."""
+    """Packet 15 as the firmware lays it out (``position``: a firmware ``SensorPosition``)."""
     return (_HEAD.pack(T_SENSOR_INFO, number)
             + struct.pack(">BBBHBBB", sensor_id, status, imu, 0, 0, position, 0))
