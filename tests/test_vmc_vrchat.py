@@ -178,8 +178,7 @@ def test_vmc_flags_bundles_and_rate_cap():
 VRCHAT_DOCUMENTED = {"1": ("pelvis", "pelvis"), "2": ("L_ankle", "L_ankle"),
                      "3": ("R_ankle", "R_ankle"), "4": ("L_knee", "L_hip"),
                      "5": ("R_knee", "R_hip"), "6": ("spine3", "spine3"),
-                     "7": ("L_elbow", "L_shoulder"), "8": ("R_elbow", "R_shoulder"),
-                     "head": ("head", "head")}
+                     "7": ("L_elbow", "L_shoulder"), "8": ("R_elbow", "R_shoulder")}
 
 
 def _check_trackers(got, pose, expected: dict):
@@ -209,7 +208,9 @@ def test_vrchat_over_udp():
 
     got, sizes = asyncio.run(_collect(send, 18))
     assert len(got) == 18 and max(sizes) < 1500
-    _check_trackers(got, pose, VRCHAT_DOCUMENTED)
+    _check_trackers([m for m in got if "/head/" not in m[0]], pose, VRCHAT_DOCUMENTED)
+    assert {a for a, _ in got if "/head/" in a} == {"/tracking/trackers/head/position",
+                                                   "/tracking/trackers/head/rotation"}
     bundled = vrchat.encode_vrchat(pose, head=True, bundle=True)
     assert len(bundled) == 1 and len(bundled[0]) < 1500
 
@@ -227,14 +228,14 @@ def test_vrchat_with_osc4py3_a_second_decoder():
             out = await vrchat.VRChatOutput.open("127.0.0.1", rx.getsockname()[1], max_hz=None)
             assert out.submit(pose, None, 0.0)
             await asyncio.sleep(0.05)
-            got = [rx.recv(2048) for _ in range(16)]
+            got = [rx.recv(2048) for _ in range(18)]   # 8 trackers and the head
             out.close()
         return got
 
     msgs = [osc.decode_packet(d) for d in asyncio.run(main())]
     assert all(m.typetags == ",fff" for m in msgs)
     got = [(m.addrpattern, tuple(m.arguments)) for m in msgs]
-    _check_trackers(got, pose, {k: v for k, v in VRCHAT_DOCUMENTED.items() if k != "head"})
+    _check_trackers([m for m in got if "/head/" not in m[0]], pose, VRCHAT_DOCUMENTED)
 
 
 def test_vrchat_trackers_are_configurable_from_the_command_line_spec():
@@ -249,7 +250,8 @@ def test_vrchat_trackers_are_configurable_from_the_command_line_spec():
         out.close()
 
     pose = sample_pose()
-    got, _ = asyncio.run(_collect(send, 6))
+    got, _ = asyncio.run(_collect(send, 8))
+    got = [m for m in got if "/head/" not in m[0]]
     _check_trackers(got, pose, {"1": VRCHAT_DOCUMENTED["1"], "2": VRCHAT_DOCUMENTED["4"],
                                 "3": VRCHAT_DOCUMENTED["5"]})
     with pytest.raises(ConfigError, match="left_shin.*parts are hip, chest"):
@@ -275,7 +277,7 @@ def test_vmc_time_counts_from_the_server_start():
 
 def test_vrchat_hip_is_the_pelvis():
     pose = sample_pose()
-    msgs = dict(parsed(vrchat.vrchat_messages(pose)))
+    msgs = dict(parsed(vrchat.vrchat_messages(pose, head=False)))
     assert len(msgs) == 16 and "/tracking/trackers/head/position" not in msgs
     np.testing.assert_allclose(msgs["/tracking/trackers/1/position"],
                                unity_pos(pose.world_positions[0]), atol=1e-6)

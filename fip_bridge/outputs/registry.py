@@ -46,13 +46,18 @@ def _rate_option():
 
 async def _open_vmc(c: dict, t0: float):
     from .vmc import VMCOutput
-    return await VMCOutput.open(c["host"], c["port"], c["rate_hz"], t0)
+    return await VMCOutput.open(c["host"], c["port"], c["rate_hz"], t0, c["bone_positions"])
 
 
 async def _open_vrchat(c: dict, t0: float):
     from .vrchat import VRChatOutput
     return await VRChatOutput.open(c["host"], c["port"], c["rate_hz"], c["head"], c["bundle"],
                                    c["trackers"])
+
+
+def _bone_positions(v):
+    from .vmc import check_bone_positions
+    return check_bone_positions(v)
 
 
 def _trackers(v):
@@ -68,12 +73,16 @@ def _builtin() -> dict[str, OutputSpec]:
             "host": Option(host_address, VMC_HOST, "the receiver's address"),
             "port": Option(port_number, VMC_PORT, "the receiver's port (VMC: 39539)"),
             "rate_hz": _rate_option(), "performer": _performer_option(),
+            "bone_positions": Option(_bone_positions, "performer",
+                                     "performer: every bone at the performer's rest offset; "
+                                     "hips: only Hips (EVMC4U: untick Bone Position Synchronize)"),
         }, _open_vmc),
         OutputSpec("vrchat", "VRChat OSC trackers", {
             "host": Option(host_address, VRCHAT_HOST, "VRChat's address"),
             "port": Option(port_number, VRCHAT_PORT, "VRChat's OSC port (9000)"),
             "rate_hz": _rate_option(), "performer": _performer_option(),
-            "head": Option(boolean, False, "also send /tracking/trackers/head (space alignment)"),
+            "head": Option(boolean, True, "send /tracking/trackers/head: VRChat aligns the "
+                           "trackers' space to the headset (false: trackers only)"),
             "bundle": Option(boolean, False, "OSC bundles instead of one message a datagram"),
             "trackers": Option(_trackers, DEFAULT_TRACKERS,
                                "body parts of trackers 1..8, a list or joined by '+'"),

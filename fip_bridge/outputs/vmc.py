@@ -8,13 +8,27 @@ Per frame it sends
   translation (the root position less the pelvis rest offset) and no rotation, since the
   pelvis's orientation travels on ``Hips``;
 - ``/VMC/Ext/Bone/Pos NAME px py pz qx qy qz qw`` for the 22 SMPL joints that have a Unity
-  ``HumanBodyBones`` name: the LOCAL pose in Unity's frame, position = the performer's rest
-  offset (receivers mostly use only the Hips position), rotation relative to the T-pose
-  (VRM avatars, whose bones are identity in T-pose, take it as is);
+  ``HumanBodyBones`` name: the LOCAL pose in Unity's frame, rotation relative to the T-pose
+  (VRM avatars, whose bones are identity in T-pose, take it as is); position by the
+  ``bone_positions`` option: ``"performer"`` (default) every bone's position is the
+  performer's rest offset (SMPL proportions); ``"hips"`` only Hips carries it and every other
+  bone sends (0, 0, 0), a placeholder, since the receiver's own rest offsets are unknown here;
 - ``/VMC/Ext/OK loaded calibration_state calibration_mode tracking`` (the four-int form of
   VMC 2.7; older receivers read the first int) and ``/VMC/Ext/T seconds``: seconds since the
   output opened (the server's start), so the float32 keeps ~1 us precision for hours, not
   seconds-since-boot that loses it on a machine up for days.
+
+Receivers and bone positions. EVMC4U (gpsnmeajp/EasyVirtualMotionCaptureForUnity,
+``Assets/EVMC4U/ExternalReceiver.cs``) has ``BonePositionSynchronize = true`` by default and
+then writes every received bone's position into the avatar (``BoneSynchronizeSingle``:
+``t.localPosition = pos``; rotations always): with ``"performer"`` the avatar takes the
+performer's proportions, with ``"hips"`` it collapses (every bone on its parent). No position a
+sender can choose leaves a stock EVMC4U avatar as modelled unless it is the avatar's own, so
+untick Bone Position Synchronize there (it then keeps its own proportions with either mode).
+Receivers that read only the Hips position (VSeeFace, VNyan, Warudo, VMagicMirror, EVMC4U
+with it off) see the same in both modes. ``"performer"`` stays the default because it is the
+one that leaves a stock receiver's avatar whole; ``tests/test_output_receivers.py`` applies
+EVMC4U's rule to both.
 
 Bundles are split to stay within one unfragmented UDP datagram (1472 bytes on a 1500-byte
 MTU). :class:`RateCap` limits the send rate (receivers choke on a few hundred Hz); the
@@ -38,6 +52,7 @@ from .pose import CALIBRATING, DEGRADED, NOT_CALIBRATED, PerformerPose
 from .protocol import convert_positions, convert_quats
 
 VMC_HOST, VMC_PORT = "127.0.0.1", 39539
+BONE_POSITIONS = ("performer", "hips")
 MAX_DATAGRAM = 1472          # 1500-byte Ethernet MTU less the IPv4 and UDP headers
 # /VMC/Ext/OK calibration state: 0 uncalibrated, 1 waiting, 2 calibrating, 3 calibrated.
 CALIBRATION_STATE_NONE, CALIBRATION_STATE_RUNNING, CALIBRATION_STATE_DONE = 0, 2, 3
@@ -98,11 +113,21 @@ _OK = OSCTemplate("/VMC/Ext/OK", ints=4)
 _TIME = OSCTemplate("/VMC/Ext/T", floats=1)
 
 
-def vmc_messages(pose: PerformerPose, rest_offsets, t: float) -> list[bytes]:
+def check_bone_positions(v):
+    if v not in BONE_POSITIONS:
+        raise ValueError(f"expected {' or '.join(BONE_POSITIONS)} (performer: every bone at "
+                         f"the performer's rest offset; hips: only Hips), got {v!r}")
+    return v
+
+
+def vmc_messages(pose: PerformerPose, rest_offsets, t: float,
+                 bone_positions: str = "performer") -> list[bytes]:
     """The message datagrams of one frame; ``rest_offsets`` (24, 3) model frame (this
-    performer's), ``t`` the sender's clock in seconds."""
+    performer's), ``t`` the sender's clock in seconds, ``bone_positions`` what the bones'
+    position fields carry (module docstring)."""
     if not math.isfinite(t):
         raise ValueError("t is not finite")
+    check_bone_positions(bone_positions)
     off = convert_positions(rest_offsets, (NUM_JOINTS, 3), "unity", "rest_offsets")
     if np.shape(pose.local_quats) != (NUM_JOINTS, 4):
         raise ValueError("local_quats must be (24, 4)")
@@ -112,6 +137,8 @@ def vmc_messages(pose: PerformerPose, rest_offsets, t: float) -> list[bytes]:
         pelvis = convert_positions(pose.root_position, (3,), "unity", "root_position")
         root = pelvis - off[0] + 0.0  # Hips' local position is its rest offset
     msgs = [_ROOT(*root.tolist(), 0.0, 0.0, 0.0, 1.0)]
+    if bone_positions == "hips":   # Hips (SMPL joint 0) keeps its offset; the rest a placeholder
+        off = np.concatenate((off[:1], np.zeros_like(off[1:])))
     rows = np.concatenate((off, xyzw), axis=1).tolist()
     msgs += [_BONE[name](*rows[j]) for j, name in BONES]
     if pose.flags & CALIBRATING:
@@ -126,9 +153,9 @@ def vmc_messages(pose: PerformerPose, rest_offsets, t: float) -> list[bytes]:
 
 
 def encode_vmc(pose: PerformerPose, rest_offsets, t: float,
-               max_bytes: int = MAX_DATAGRAM) -> list[bytes]:
+               max_bytes: int = MAX_DATAGRAM, bone_positions: str = "performer") -> list[bytes]:
     """One frame as VMC bundles (two for a full body), each at most ``max_bytes``."""
-    return pack_bundles(vmc_messages(pose, rest_offsets, t), max_bytes)
+    return pack_bundles(vmc_messages(pose, rest_offsets, t, bone_positions), max_bytes)
 
 
 class RateCap:
@@ -188,14 +215,17 @@ class OSCUDPSender:
 class VMCOutput:
     """One performer to one VMC receiver, rate-capped."""
 
-    def __init__(self, sender: OSCUDPSender, max_hz: float | None = 60.0, t0: float = 0.0):
+    def __init__(self, sender: OSCUDPSender, max_hz: float | None = 60.0, t0: float = 0.0,
+                 bone_positions: str = "performer"):
         self.sender, self.cap, self.t0 = sender, RateCap(max_hz), t0
+        self.bone_positions = check_bone_positions(bone_positions)
 
     @classmethod
     async def open(cls, host: str = VMC_HOST, port: int = VMC_PORT,
-                   max_hz: float | None = 60.0, t0: float = 0.0) -> "VMCOutput":
+                   max_hz: float | None = 60.0, t0: float = 0.0,
+                   bone_positions: str = "performer") -> "VMCOutput":
         """``t0``: the server clock's start; ``/VMC/Ext/T`` is the time since it."""
-        return cls(await OSCUDPSender.open(host, port), max_hz, t0)
+        return cls(await OSCUDPSender.open(host, port), max_hz, t0, bone_positions)
 
     def submit(self, pose: PerformerPose, info, t: float) -> bool:
         """Send this frame unless the rate cap says wait; True when sent. ``info``: the
@@ -203,11 +233,13 @@ class VMCOutput:
         if not self.cap.ready(t):
             return False
         offsets = getattr(info, "rest_offsets", info)
-        self.sender.send(encode_vmc(pose, offsets, t - self.t0))
+        self.sender.send(encode_vmc(pose, offsets, t - self.t0,
+                                    bone_positions=self.bone_positions))
         return True
 
     def describe(self) -> str:
-        return f"udp -> {self.sender.address} (VMC: VSeeFace, Warudo, VNyan, ...)"
+        return (f"udp -> {self.sender.address} (VMC: VSeeFace, Warudo, VNyan, ...; bone "
+                f"positions: {self.bone_positions})")
 
     def close(self) -> None:
         self.sender.close()

@@ -19,8 +19,16 @@ Each tracker sits on a joint and turns with a bone, as a strapped-on tracker wou
 | left/right_elbow | elbow | the upper arm (shoulder joint) |
 
 The set and its numbering are the ``trackers`` option (a list of part names, the i-th is
-tracker i). ``/tracking/trackers/head/...`` (optional) lets VRChat align the sender's
-tracking space with its own.
+tracker i). ``/tracking/trackers/head/position`` (the SMPL head joint) and ``/rotation``
+(its heading only: ``(0, yaw, 0)``) are sent every frame too unless ``head = false``:
+VRChat's OSC-trackers page says the head addresses align the sender's tracking space with
+VRChat's, the sent head matched to the headset, so the trackers follow the headset as the
+user walks and turns even without root translation (and FIP's IMU heading drift is taken
+out). Checked against docs.vrchat.com/docs/osc-trackers ("OSC Addresses", "Tracking Space")
+and SlimeVR-Server ``server/core/src/main/java/dev/slimevr/osc/VRCOSCHandler.kt``: it sends
+``head/position`` every frame and ``head/rotation`` as ``(0, yaw, 0)`` at each yaw reset
+(``yawAlign``), and its own OSC-trackers receiver aligns as ``R_off (p - head) + headset``
+with ``R_off`` the headset's yaw times the sent head rotation's inverse.
 
 Pure encoder plus the shared thin UDP transport (:class:`fip_bridge.outputs.vmc.OSCUDPSender`).
 """
@@ -97,7 +105,10 @@ def _unity_world(pose: PerformerPose, parts: tuple[str, ...], head: bool) -> tup
     pj = [JOINT_INDEX[PARTS[p][0]] for p in parts] + [JOINT_INDEX[HEAD_JOINT]] * head
     rj = [JOINT_INDEX[PARTS[p][1]] for p in parts] + [JOINT_INDEX[HEAD_JOINT]] * head
     q = convert_quats(pose.global_quats, "unity", "global_quats")[rj]
-    return pos[pj].tolist(), unity_euler_degrees(quat_matrices(q)).tolist()
+    euler = unity_euler_degrees(quat_matrices(q))
+    if head:   # heading only: the alignment is a turn about Y (as SlimeVR-Server sends it)
+        euler[-1, 0] = euler[-1, 2] = 0.0
+    return pos[pj].tolist(), euler.tolist()
 
 
 _TEMPLATES = {t: (OSCTemplate(f"/tracking/trackers/{t}/position", floats=3),
@@ -105,7 +116,7 @@ _TEMPLATES = {t: (OSCTemplate(f"/tracking/trackers/{t}/position", floats=3),
               for t in [str(i + 1) for i in range(MAX_TRACKERS)] + ["head"]}
 
 
-def vrchat_messages(pose: PerformerPose, head: bool = False,
+def vrchat_messages(pose: PerformerPose, head: bool = True,
                     parts: tuple[str, ...] = DEFAULT_TRACKERS) -> list[bytes]:
     """Message datagrams: position and rotation of tracker i = ``parts[i - 1]`` (and the head
     when ``head``)."""
@@ -118,7 +129,7 @@ def vrchat_messages(pose: PerformerPose, head: bool = False,
     return msgs
 
 
-def encode_vrchat(pose: PerformerPose, head: bool = False, bundle: bool = False,
+def encode_vrchat(pose: PerformerPose, head: bool = True, bundle: bool = False,
                   max_bytes: int = MAX_DATAGRAM,
                   parts: tuple[str, ...] = DEFAULT_TRACKERS) -> list[bytes]:
     """One frame as datagrams: one message each (what VRChat documents), or bundles."""
@@ -129,14 +140,14 @@ def encode_vrchat(pose: PerformerPose, head: bool = False, bundle: bool = False,
 class VRChatOutput:
     """One performer to VRChat, rate-capped."""
 
-    def __init__(self, sender: OSCUDPSender, max_hz: float | None = 60.0, head: bool = False,
+    def __init__(self, sender: OSCUDPSender, max_hz: float | None = 60.0, head: bool = True,
                  bundle: bool = False, parts: tuple[str, ...] = DEFAULT_TRACKERS):
         self.sender, self.cap, self.head, self.bundle = sender, RateCap(max_hz), head, bundle
         self.parts = check_trackers(parts)
 
     @classmethod
     async def open(cls, host: str = VRCHAT_HOST, port: int = VRCHAT_PORT,
-                   max_hz: float | None = 60.0, head: bool = False,
+                   max_hz: float | None = 60.0, head: bool = True,
                    bundle: bool = False, parts: tuple[str, ...] = DEFAULT_TRACKERS) -> "VRChatOutput":
         return cls(await OSCUDPSender.open(host, port), max_hz, head, bundle, parts)
 
@@ -149,8 +160,9 @@ class VRChatOutput:
         return True
 
     def describe(self) -> str:
+        head = ", head (space alignment)" if self.head else ""
         return (f"udp -> {self.sender.address} (VRChat OSC trackers: "
-                f"{', '.join(f'{i + 1} {p}' for i, p in enumerate(self.parts))})")
+                f"{', '.join(f'{i + 1} {p}' for i, p in enumerate(self.parts))}{head})")
 
     def close(self) -> None:
         self.sender.close()
