@@ -6,7 +6,8 @@
 # obsolete error there) and with UNITY_WEBGL (the WebGL guard). Run the NUnit tests (Core, and
 # the Unity layer against the stubs), including the live ones against two real
 # `fip-bridge demo` servers on 127.0.0.1 (started and stopped here by pid): one next to a
-# Python client recording the same frames, one that the liveness test freezes with SIGSTOP.
+# Python client recording the same frames, one that the liveness test freezes with SIGSTOP;
+# the stale-frames test starts a third itself (FIP_LIVE_DEMO), freezes, kills and restarts it.
 # Checks the release files (unity_package/Tools~/release.py check). Prints the measured
 # allocation and liveness lines, then "C# tests: N passed, N failed"; fails if any failed
 # or none ran.
@@ -66,7 +67,7 @@ done
 # The live server: the shipped model if installed, else the real architecture with random
 # weights (the wire does not care what the network learned).
 export FIP_VECTORS="$PWD/protocol/vectors"
-unset FIP_LIVE_URL FIP_LIVE_RECORD FIP_LIVE_STOP_URL FIP_LIVE_STOP_PID
+unset FIP_LIVE_URL FIP_LIVE_RECORD FIP_LIVE_STOP_URL FIP_LIVE_STOP_PID FIP_LIVE_DEMO
 LIVE_ERROR=""
 if command -v fip-bridge >/dev/null 2>&1 && fip-bridge demo --help 2>/dev/null | grep -q -- '--port'; then
     CKPT=()
@@ -84,6 +85,8 @@ save_checkpoint(sys.argv[1], FIP().eval(), {'note': 'random weights, for the C# 
         done
         return 1
     }
+    # The stale-frames test starts (and kills, and restarts) servers of its own with this, plus --port.
+    export FIP_LIVE_DEMO="fip-bridge demo --host 127.0.0.1 --seconds 300 --vmc off --threads 1 ${CKPT[*]}"
     PORT=$(free_port)
     fip-bridge demo --host 127.0.0.1 --port "$PORT" --seconds 300 --vmc off --threads 1 "${CKPT[@]}" \
         >"$OUT/server.log" 2>&1 &

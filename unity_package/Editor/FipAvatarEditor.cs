@@ -25,7 +25,8 @@ namespace FipBridge.Unity.Editor
             var a = (FipAvatar)target;
             if (!Application.isPlaying) return;
             EditorGUILayout.Space();
-            EditorGUILayout.LabelField("Receiving", a.Receiving ? "yes, seq " + a.LastSeq + FlagText(a.LastFlags) : "no");
+            EditorGUILayout.LabelField("Receiving", a.Receiving ? "yes, seq " + a.LastSeq + FlagText(a.LastFlags) : "no (" + a.whenStale + ")");
+            EditorGUILayout.LabelField("Weight", a.Weight.ToString("F2") + (a.Weight > 0 && a.Weight < 1 ? " (blending)" : ""));
             if (!string.IsNullOrEmpty(a.BonesSummary)) EditorGUILayout.LabelField("Rig", a.BonesSummary);
             EditorGUILayout.BeginHorizontal();
             if (GUILayout.Button("Calibrate")) a.Calibrate();

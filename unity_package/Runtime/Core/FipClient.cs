@@ -2,7 +2,8 @@
 // path tested against the real server is the one a game runs. Commands are encoded here.
 // The transport's heartbeat sends a ping each second from the background thread (its pong
 // keeps an otherwise idle link alive for the watchdog and measures the round trip), and
-// every connection state change is queued as a ConnectionMessage event.
+// every connection state change is queued as a ConnectionMessage event. Leaving Connected
+// clears the session's buffers.
 using System;
 using System.Diagnostics;
 
@@ -31,6 +32,9 @@ namespace FipBridge
             Socket.Heartbeat += () => PingIfDue(Socket.HeartbeatSeconds * 0.9);
             Socket.StateChanged += (state, reason) =>
             {
+                // Cleared at the drop, not at the next connect: a server that never returns
+                // must not leave a pose to sample.
+                if (state != ConnectionState.Connected) Session.OnDisconnected();
                 string why = state == ConnectionState.Stopped && _paused ? "paused" : reason;
                 Session.Enqueue(new ConnectionMessage { State = state, Reason = why ?? "", Connects = Socket.Connects });
             };

@@ -24,6 +24,7 @@ namespace FipBridge
         readonly List<int> _announcedIds = new List<int>();
         long _nextId;
         double _delay = 1.0 / 30.0;
+        double _stale = PerformerBuffer.DefaultStaleSeconds;
 
         public const int MaxQueuedEvents = 256;
 
@@ -62,6 +63,21 @@ namespace FipBridge
             }
         }
 
+        /// <summary>StaleSeconds of every performer's buffer: no frame for this long and the
+        /// performer has no pose (avatars fall back to hold or their Animator).</summary>
+        public double StaleSeconds
+        {
+            get { lock (_lock) return _stale; }
+            set
+            {
+                lock (_lock)
+                {
+                    _stale = value;
+                    foreach (var b in _buffers.Values) b.StaleSeconds = value;
+                }
+            }
+        }
+
         /// <summary>End-to-end estimate: server latency plus half the round trip, ms.</summary>
         public double LatencyMs { get { return ServerLatencyMs + RoundTripMs / 2; } }
 
@@ -76,6 +92,16 @@ namespace FipBridge
                 Convention = Protocol.Unity;
                 _pendingConvention.Clear();
                 foreach (var b in _buffers.Values) b.Clear();   // a restarted server starts seq over
+            }
+        }
+
+        /// <summary>The link is gone (closed, refused, timed out, stopped): drop every buffered
+        /// frame now, so nothing samples the last pose of a server that may never return.</summary>
+        public void OnDisconnected()
+        {
+            lock (_lock)
+            {
+                foreach (var b in _buffers.Values) b.Clear();
             }
         }
 
@@ -186,6 +212,15 @@ namespace FipBridge
 
         void SetPerformers(List<PerformerInfo> list, string convention)
         {
+            // A performer the server no longer lists (removed, or a new hello without it) has
+            // no pose from now on, even if its last frames are still within StaleSeconds.
+            foreach (int id in _announcedIds)
+            {
+                bool kept = false;
+                foreach (var p in list) if (p.Id == id) { kept = true; break; }
+                PerformerBuffer gone;
+                if (!kept && _buffers.TryGetValue(id, out gone)) gone.Clear();
+            }
             _performers.Clear();
             foreach (var p in list)
             {
@@ -205,7 +240,7 @@ namespace FipBridge
             PerformerBuffer b;
             if (!_buffers.TryGetValue(id, out b))
             {
-                b = new PerformerBuffer(id, _delay);
+                b = new PerformerBuffer(id, _delay) { StaleSeconds = _stale };
                 _buffers[id] = b;
             }
             return b;

@@ -6,6 +6,9 @@
 // All clocks are passed in (seconds), so the buffer is deterministic and testable.
 // Frames are copied into frames the buffer owns (one per ring slot, made once), so pushing
 // and sampling allocate nothing in steady state.
+// Staleness: the newest frame is held past its time only for StaleSeconds; after that Sample
+// says there is no pose, so a dropped link or a frozen server never shows as a frozen avatar
+// (the watchdog that re-opens the link waits seconds; a game cannot).
 using System;
 
 namespace FipBridge
@@ -24,6 +27,10 @@ namespace FipBridge
         readonly FrameMessage _sampled = new FrameMessage();
         int _count, _head;   // _head: index of the newest entry
         double _delay;
+        double _stale = DefaultStaleSeconds;
+
+        /// <summary>The default StaleSeconds: 15 frames at 60 fps, well above Wi-Fi jitter.</summary>
+        public const double DefaultStaleSeconds = 0.25;
 
         public readonly int PerformerId;
 
@@ -51,6 +58,20 @@ namespace FipBridge
         {
             get { lock (_lock) return _delay; }
             set { lock (_lock) _delay = FipMath.Finite(value) && value > 0 ? value : 0; }
+        }
+
+        /// <summary>No frame for this long (local clock): Sample returns false until the next
+        /// one. Keep it above DelaySeconds plus a frame. 0 = never stale.</summary>
+        public double StaleSeconds
+        {
+            get { lock (_lock) return _stale; }
+            set { lock (_lock) _stale = FipMath.Finite(value) && value > 0 ? value : 0; }
+        }
+
+        /// <summary>True when frames are buffered and the newest arrived within StaleSeconds of now.</summary>
+        public bool IsFresh(double nowSeconds)
+        {
+            lock (_lock) return _count > 0 && (_stale <= 0 || nowSeconds - LastArrivalS <= _stale);
         }
 
         public int Count { get { lock (_lock) return _count; } }
@@ -107,7 +128,8 @@ namespace FipBridge
         Entry At(int age) { return _ring[(_head - age + _ring.Length) % _ring.Length]; }
 
         /// <summary>Fill local[24] (Unity convention, local to parent) with the pose at
-        /// now - delay. Returns false while the buffer is empty. Holds the newest frame rather
+        /// now - delay. Returns false while the buffer is empty or stale (nothing arrived for
+        /// StaleSeconds; local is then left as it was). Holds the newest frame rather
         /// than extrapolating past it. newest is a copy of the newest frame that the buffer
         /// reuses: valid until the next Sample (read it on the thread that samples).</summary>
         public bool Sample(double nowSeconds, Quat[] local, out Vec3 root, out bool hasRoot, out FrameMessage newest)
@@ -116,7 +138,7 @@ namespace FipBridge
             lock (_lock)
             {
                 root = Vec3.Zero; hasRoot = false; newest = null;
-                if (_count == 0) return false;
+                if (_count == 0 || (_stale > 0 && nowSeconds - LastArrivalS > _stale)) return false;
                 _sampled.CopyFrom(_ring[_head].Frame);
                 newest = _sampled;
 

@@ -125,6 +125,24 @@ namespace FipBridge
 
         public bool HasBone(int joint) { return _bones[joint] != null; }
 
+        /// <summary>The rig's bone of a joint (null where missing), and the avatar root.</summary>
+        public IRigTransform Bone(int joint) { return _bones[joint]; }
+        public IRigTransform Root { get { return _root; } }
+
+        /// <summary>Whether Apply writes this joint's bone rotation under these options.</summary>
+        public bool Writes(int joint, RetargetOptions o)
+        {
+            return _bones[joint] != null && (o.Mask == null || joint >= o.Mask.Length || o.Mask[joint]);
+        }
+
+        /// <summary>Whether Apply writes this joint's bone position: the hips with root motion,
+        /// the children of missing bones when placed.</summary>
+        public bool WritesPosition(int joint, RetargetOptions o, bool hasRoot)
+        {
+            if (!Writes(joint, o)) return false;
+            return joint == 0 ? o.RootMotion && hasRoot : o.PlaceChildrenOfMissingBones && _placed[joint];
+        }
+
         /// <summary>Record the rest pose; the avatar must stand in T-pose, facing its root's forward.</summary>
         public void CaptureRest()
         {

@@ -7,6 +7,10 @@
 // scripts at the default order 0 and VRM's own LateUpdate work (VRM 0.x VRMSpringBone at the
 // default order; VRM 1.0 Vrm10Instance at 11000, its FastSpringBoneService at 11010), so
 // spring bones, constraints and IK see this frame's pose, never last frame's.
+// The per-frame work is Core's AvatarDriver (stale fallback and blending, tested without
+// Unity); this component finds the bones and puts back what it moved (RigSnapshot): each
+// frame before driving (so the blend-back target is the Animator's pose, or with no
+// controller the pose the avatar had), and on OnDisable.
 using System;
 using UnityEngine;
 
@@ -45,23 +49,46 @@ namespace FipBridge.Unity
         public bool mirror = false;
         [Tooltip("Per SMPL joint (pelvis, L_hip, ...): unticked bones are left to the Animator.")]
         public bool[] boneMask = DefaultMask();
+        [Tooltip("When the performer's frames stop (the connection's Stale Timeout): blend back to the Animator's pose, or hold the last pose.")]
+        public StaleFallback whenStale = StaleFallback.BlendToAnimator;
+        [Tooltip("Seconds to blend to the fallback when frames stop, and back to the performer when they return (0: at once).")]
+        [Range(0f, 2f)] public float blendSeconds = 0.3f;
 
         Animator _animator;
         Retargeter _retargeter;             // a plain object: null again after a domain reload
+        AvatarDriver _driver;
+        RigSnapshot _snapshot;
+        bool _wrote;                        // the rig holds our pose from the last LateUpdate
+        readonly bool[] _restoreRot = new bool[Protocol.NumJoints];
+        readonly bool[] _restorePos = new bool[Protocol.NumJoints];
+        PerformerBuffer _source;            // SetSource: poses from elsewhere (the game's network)
+        Vec3[] _sourceOffsets;
         [NonSerialized] bool _setupTried;   // so LateUpdate sets up again after one
-        readonly Quat[] _local = new Quat[Protocol.NumJoints];
         readonly RetargetOptions _options = new RetargetOptions();
 
         /// <summary>After Setup: how many bones were found, and which missing ones are virtual
         /// joints (their children placed through them), for the inspector.</summary>
         public string BonesSummary { get; private set; }
 
-        /// <summary>True while frames for this performer arrive.</summary>
-        public bool Receiving { get; private set; }
-        public long LastSeq { get; private set; }
-        public int LastFlags { get; private set; }
+        /// <summary>True while this performer's frames arrive: false once none came for the
+        /// connection's staleTimeoutS, the link dropped, or the server stopped listing them.</summary>
+        public bool Receiving { get { return _driver != null && _driver.Receiving; } }
+        /// <summary>How much of the performer is on the avatar (1 fully; 0: the Animator's pose).</summary>
+        public float Weight { get { return _driver == null ? 0f : (float)_driver.Weight; } }
+        public long LastSeq { get { return _driver == null ? 0 : _driver.LastSeq; } }
+        public int LastFlags { get { return _driver == null ? 0 : _driver.LastFlags; } }
 
-        /// <summary>The time step smoothing uses this frame: unscaled unless told otherwise, as
+        /// <summary>Drive this avatar from a buffer of your own instead of the connection: poses
+        /// received over the game's network (PoseNetworkReceiver), a replay. restOffsets: the
+        /// performer's skeleton (Unity convention) or null. SetSource(null, null) goes back to
+        /// the connection.</summary>
+        public void SetSource(PerformerBuffer buffer, Vec3[] restOffsets)
+        {
+            _source = buffer;
+            _sourceOffsets = restOffsets;
+        }
+
+        /// <summary>The time step smoothing and blending use this frame: unscaled unless told otherwise, as
         /// Time.deltaTime is 0 while the game is paused and the filter would freeze the avatar.</summary>
         public float SmoothingDeltaTime { get { return useUnscaledTime ? Time.unscaledDeltaTime : Time.deltaTime; } }
 
@@ -113,7 +140,12 @@ namespace FipBridge.Unity
                 enabled = false;
                 return false;
             }
+            var transforms = new Transform[Protocol.NumJoints];
+            for (int j = 0; j < bones.Length; j++) transforms[j] = bones[j] == null ? null : ((UnityRigTransform)bones[j]).Transform;
+            _snapshot = new RigSnapshot(transforms);   // before anything moves
+            _wrote = false;
             _retargeter = new Retargeter(new UnityRigTransform(transform), bones);
+            _driver = new AvatarDriver(_retargeter);
             var virtualJoints = new System.Text.StringBuilder();
             for (int j = 0; j < Protocol.NumJoints; j++)
                 if (_retargeter.IsVirtual(j)) virtualJoints.Append(virtualJoints.Length > 0 ? ", " : "").Append(Protocol.HumanoidBones[j]);
@@ -133,29 +165,69 @@ namespace FipBridge.Unity
             else _retargeter.CaptureRest();
         }
 
-        void LateUpdate()
+        void OnEnable()
         {
-            Receiving = false;
-            if (_retargeter == null)
-            {
-                // Start does not run again after "Recompile and Continue Playing".
-                if (_setupTried || !Setup()) return;
-            }
-            FipConnection c = Connection;
-            if (c == null || c.Session == null) return;
-            FipSession session = c.Session;
-            Vec3 root; bool hasRoot; FrameMessage newest;
-            if (!session.Buffer(performerId).Sample(FipClient.Now, _local, out root, out hasRoot, out newest)) return;
-            Receiving = true;
-            LastSeq = newest.Seq;
-            LastFlags = newest.Flags;
+            if (_snapshot != null) _snapshot.Take();   // the pose to come back to, as it is now
+        }
 
+        void OnDisable()
+        {
+            if (_retargeter == null) return;
+            if (_wrote)
+            {
+                SetOptions();
+                RestoreMasks(false);
+                _snapshot.Restore(_restoreRot, _restorePos);
+            }
+            _wrote = false;
+            _driver.Reset();   // re-enabled: blend in again from the Animator's pose
+        }
+
+        void SetOptions()
+        {
             _options.Mirror = mirror;
             _options.RootMotion = rootMotion;
             _options.RootScale = rootScale;
             _options.SmoothingSeconds = smoothingSeconds;
             _options.Mask = boneMask;
-            _retargeter.Apply(_local, hasRoot, root, _options, SmoothingDeltaTime, session.RestOffsets(performerId));
+        }
+
+        /// <summary>What to put back: the bones we write; rotations and the hips only when no
+        /// Animator controller writes them (it has already run this frame).</summary>
+        void RestoreMasks(bool animated)
+        {
+            for (int j = 0; j < Protocol.NumJoints; j++)
+            {
+                _restoreRot[j] = !animated && _retargeter.Writes(j, _options);
+                _restorePos[j] = _retargeter.WritesPosition(j, _options, true) && (j != 0 || !animated);
+            }
+        }
+
+        void LateUpdate()
+        {
+            if (_retargeter == null)
+            {
+                // Start does not run again after "Recompile and Continue Playing".
+                if (_setupTried || !Setup()) return;
+            }
+            PerformerBuffer buffer = _source;
+            Vec3[] offsets = _sourceOffsets;
+            if (buffer == null)
+            {
+                FipConnection c = Connection;
+                FipSession session = c == null ? null : c.Session;
+                buffer = session == null ? null : session.Buffer(performerId);
+                offsets = session == null ? null : session.RestOffsets(performerId);
+            }
+            SetOptions();
+            if (_wrote)
+            {
+                RestoreMasks(_animator.enabled && _animator.runtimeAnimatorController != null);
+                _snapshot.Restore(_restoreRot, _restorePos);
+            }
+            _driver.Fallback = whenStale;
+            _driver.BlendSeconds = blendSeconds;
+            _wrote = _driver.Update(buffer, FipClient.Now, SmoothingDeltaTime, _options, offsets);
         }
 
         // Convenience for UI buttons: commands for this avatar's performer.

@@ -36,6 +36,8 @@ namespace FipBridge.Unity
         public bool disconnectWhilePaused = true;
         [Tooltip("How far behind the newest frame poses are shown, so network jitter never stutters. About two frames.")]
         [Range(0f, 200f)] public float interpolationDelayMs = 33f;
+        [Tooltip("No frame from a performer for this long (seconds) and its avatars stop following it (they hold or blend back to the Animator, FipAvatar's When Stale). Keep it above the interpolation delay. 0 = never.")]
+        [Range(0f, 5f)] public float staleTimeoutS = (float)PerformerBuffer.DefaultStaleSeconds;
         [Tooltip("Messages above this size close the connection (it reconnects).")]
         public int maxMessageBytes = Protocol.DefaultMaxServerMessageBytes;
         [Tooltip("Log calibration events and server errors to the console.")]
@@ -125,6 +127,7 @@ namespace FipBridge.Unity
             _configError = "";
             _client.Socket.LivenessTimeoutSeconds = livenessTimeoutS;
             _client.Session.DelaySeconds = interpolationDelayMs / 1000.0;
+            _client.Session.StaleSeconds = staleTimeoutS;
             _client.Subscribe(null, Protocol.Unity, requestStatus, requestPositions);
             _client.Start();
             _wantConnected = true;
@@ -146,6 +149,7 @@ namespace FipBridge.Unity
                 return;
             }
             _client.Session.DelaySeconds = interpolationDelayMs / 1000.0;
+            _client.Session.StaleSeconds = staleTimeoutS;
             _client.Socket.LivenessTimeoutSeconds = livenessTimeoutS;
             _client.Session.DrainEvents(_events);
             for (int i = 0; i < _events.Count; i++)

@@ -96,3 +96,48 @@ namespace FipBridge.Unity
         }
     }
 }
+
+namespace FipBridge.Unity
+{
+    /// <summary>The local rotations and positions of some transforms, to put back what the
+    /// avatar moved: each frame before retargeting (children moved for virtual joints, and the
+    /// whole rig when no Animator controller writes it), and on OnDisable.</summary>
+    public sealed class RigSnapshot
+    {
+        readonly Transform[] _t;
+        readonly Quaternion[] _rot;
+        readonly Vector3[] _pos;
+
+        /// <param name="transforms">null entries are skipped</param>
+        public RigSnapshot(Transform[] transforms)
+        {
+            _t = (Transform[])transforms.Clone();
+            _rot = new Quaternion[_t.Length];
+            _pos = new Vector3[_t.Length];
+            Take();
+        }
+
+        /// <summary>Remember the transforms' current local pose.</summary>
+        public void Take()
+        {
+            for (int i = 0; i < _t.Length; i++)
+            {
+                if (_t[i] == null) continue;
+                _rot[i] = _t[i].localRotation;
+                _pos[i] = _t[i].localPosition;
+            }
+        }
+
+        /// <summary>Put back local rotations where rotations[i] and local positions where
+        /// positions[i] (a null mask: all).</summary>
+        public void Restore(bool[] rotations, bool[] positions)
+        {
+            for (int i = 0; i < _t.Length; i++)
+            {
+                if (_t[i] == null) continue;
+                if (rotations == null || rotations[i]) _t[i].localRotation = _rot[i];
+                if (positions == null || positions[i]) _t[i].localPosition = _pos[i];
+            }
+        }
+    }
+}

@@ -128,8 +128,9 @@ namespace FipBridge.Tests
         public void TheRenderSideAllocatesNothing()
         {
             // What FipAvatar.LateUpdate and FipConnection.Update do per rendered frame: sample
-            // the buffer, retarget (a rig missing UpperChest and Neck), drain events into a
-            // reused list; with a status event now and then.
+            // the buffer and retarget through the AvatarDriver (a rig missing UpperChest and
+            // Neck), drain events into a reused list; with a status event now and then, and
+            // a 0.5 s gap in the stream: stale, blended out to the rig's pose, blended back in.
             FipSession s = SessionWithHello();
             s.DelaySeconds = 1.0 / 30;
             byte[][] frames = Frames("frame_unity", 2200);
@@ -137,23 +138,26 @@ namespace FipBridge.Tests
             var rig = MissingBonesTests.RigFrom(MissingBonesTests.HelloOffsets(), new[] { 9, 12 }, Quat.AxisAngle(new Vec3(0, 1, 0), 0.4), new Vec3(1, 0, 2));
             var r = new Retargeter(rig.Root, rig.Bones);
             r.CaptureRest();
+            var driver = new AvatarDriver(r) { BlendSeconds = 0.2 };
             var options = new RetargetOptions { SmoothingSeconds = 0.05 };
-            var local = new Quat[24];
             var events = new List<FipMessage>(16);
             Vec3[] offsets = s.RestOffsets(0);
-            int drained = 0;
+            int drained = 0, stale = 0, blending = 0;
             double perFrame = BytesPerFrame(frames, 200, (b, i) =>
             {
                 double now = 1.0 + i / 60.0;
-                s.Receive(b, b.Length, now);
+                bool gap = i >= 1000 && i < 1030;
+                if (!gap) s.Receive(b, b.Length, now);
                 if (i % 60 == 0) s.Receive(status, status.Length, now);
-                Vec3 root; bool hasRoot; FrameMessage newest;
-                if (s.Buffer(0).Sample(now, local, out root, out hasRoot, out newest))
-                    r.Apply(local, hasRoot, root, options, 1.0 / 60, offsets);
+                driver.Update(s.Buffer(0), now, 1.0 / 60, options, offsets);
+                if (!driver.Receiving) stale++;
+                if (driver.Weight > 0 && driver.Weight < 1) blending++;
                 drained += s.DrainEvents(events);
             });
-            Console.WriteLine("alloc: receive + sample + retarget + drain events: {0:F2} B per frame", perFrame);
+            Console.WriteLine("alloc: receive + sample + retarget (with a stale gap) + drain events: {0:F2} B per frame", perFrame);
             Assert.That(drained, Is.GreaterThanOrEqualTo(30), "status events drained");
+            Assert.That(stale, Is.InRange(10, 16), "frames without a fresh pose in the 0.5 s gap (0.25 s stale timeout)");
+            Assert.That(blending, Is.GreaterThanOrEqualTo(20), "frames blending out and in");
             Assert.That(perFrame, Is.LessThan(MaxBytesPerFrame));
         }
 

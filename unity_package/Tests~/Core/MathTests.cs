@@ -11,6 +11,8 @@ namespace FipBridge.Tests
     [TestFixture]
     public class MathTests
     {
+        internal static FrameMessage Frame(long seq, double angleDeg, bool root = true) { return FrameAt(seq, angleDeg, root); }
+
         const double Deg = Math.PI / 180;
         static readonly Vec3 X = new Vec3(1, 0, 0), Y = new Vec3(0, 1, 0), Z = new Vec3(0, 0, 1);
 
@@ -109,9 +111,11 @@ namespace FipBridge.Tests
             b.DelaySeconds = 2 / 60.0;
             b.Sample(now, local, out root, out hasRoot, out newest);
             Near(local[18], Quat.AxisAngle(Y, 33 * Deg), 1e-4);
-            // Past the newest frame the buffer holds it instead of extrapolating.
+            // Past the newest frame the buffer holds it instead of extrapolating (for up to
+            // StaleSeconds: StaleTests; off here to look a second past).
             b.DelaySeconds = 0;
-            b.Sample(now + 1.0, local, out root, out hasRoot, out newest);
+            b.StaleSeconds = 0;
+            Assert.That(b.Sample(now + 1.0, local, out root, out hasRoot, out newest), Is.True);
             Near(local[18], Quat.AxisAngle(Y, 60 * Deg), 1e-9);
             // Before the oldest it gives the oldest.
             b.Sample(-5, local, out root, out hasRoot, out newest);

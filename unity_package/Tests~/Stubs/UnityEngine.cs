@@ -1,7 +1,8 @@
 // Minimal hand-written stand-ins for the UnityEngine members this package uses, so
 // Runtime/Unity and the sample compile here without Unity (CI: .ci/unity-tests.sh). Only
-// signatures matter; little here runs (Debug records what is logged, for the Unity-layer
-// tests in Tests~/Unity). Keep it to what the package calls.
+// signatures matter, except what the Unity-layer tests (Tests~/Unity) run: Debug records what
+// is logged, GameObject/AddComponent/GetComponent, a Transform hierarchy with Unity's world =
+// parent * local, and a Humanoid Animator over it. Keep it to what the package calls.
 // Compiled a second time with UNITY_2023_1_OR_NEWER (Unity 6's API), where FindObjectOfType
 // is an obsolete error as there, so any use of it breaks the build; and with UNITY_WEBGL.
 using System;
@@ -18,40 +19,121 @@ namespace UnityEngine
         public static T FindFirstObjectByType<T>() where T : Object { return null; }
     }
 
+    /// <summary>Components live on a GameObject (as in Unity) when made by AddComponent; one
+    /// made with new (older tests) has none: transform null, GetComponent default.</summary>
     public class Component : Object
     {
-        public Transform transform { get { return null; } }
-        public GameObject gameObject { get { return null; } }
-        public T GetComponent<T>() { return default(T); }
-        public T[] GetComponentsInChildren<T>(bool includeInactive) { return new T[0]; }
+        internal GameObject _gameObject;
+        public Transform transform { get { return _gameObject != null ? _gameObject.transform : this as Transform; } }
+        public GameObject gameObject { get { return _gameObject; } }
+        public T GetComponent<T>() { return _gameObject == null ? default(T) : _gameObject.GetComponent<T>(); }
+        public T[] GetComponentsInChildren<T>(bool includeInactive)
+        {
+            var found = new System.Collections.Generic.List<T>();
+            if (transform != null) transform.Collect(found);
+            return found.ToArray();
+        }
     }
 
-    public class Behaviour : Component { public bool enabled { get; set; } }
+    public class Behaviour : Component
+    {
+        bool _enabled = true;
+        public bool enabled { get { return _enabled; } set { _enabled = value; } }
+    }
     public class MonoBehaviour : Behaviour { }
     public class ScriptableObject : Object { }
 
     public sealed class GameObject : Object
     {
-        public GameObject(string name) { this.name = name; }
-        public Transform transform { get { return null; } }
-        public T AddComponent<T>() where T : Component { return null; }
-        public T GetComponent<T>() { return default(T); }
+        readonly System.Collections.Generic.List<Component> _components = new System.Collections.Generic.List<Component>();
+        readonly Transform _transform;
+        public GameObject(string name)
+        {
+            this.name = name;
+            _transform = new Transform();
+            _transform._gameObject = this;
+            _transform.name = name;
+            _components.Add(_transform);
+        }
+        public Transform transform { get { return _transform; } }
+        /// <summary>As Unity, minus the messages (tests call Awake/OnEnable by reflection).</summary>
+        public T AddComponent<T>() where T : Component
+        {
+            var c = (T)Activator.CreateInstance(typeof(T));
+            c._gameObject = this;
+            c.name = name;
+            _components.Add(c);
+            return c;
+        }
+        public T GetComponent<T>()
+        {
+            foreach (Component c in _components) if (c is T) return (T)(object)c;
+            return default(T);
+        }
         public void SetActive(bool value) { }
     }
 
+    /// <summary>Local rotation and position under a parent, world = parent * local (no scale).</summary>
     public class Transform : Component
     {
-        public Vector3 position { get; set; }
+        Transform _parent;
+        readonly System.Collections.Generic.List<Transform> _children = new System.Collections.Generic.List<Transform>();
         public Vector3 localPosition { get; set; }
-        public Quaternion rotation { get; set; }
         public Quaternion localRotation { get; set; }
+        public Transform() { localRotation = Quaternion.identity; }
+
+        public Transform parent { get { return _parent; } set { SetParent(value); } }
+        public int childCount { get { return _children.Count; } }
+        public Transform GetChild(int index) { return _children[index]; }
+
+        /// <summary>Keeps the world pose, as Unity's default does.</summary>
+        public void SetParent(Transform p)
+        {
+            Vector3 pos = position;
+            Quaternion rot = rotation;
+            if (_parent != null) _parent._children.Remove(this);
+            _parent = p;
+            if (p != null) p._children.Add(this);
+            position = pos;
+            rotation = rot;
+        }
+
+        public Vector3 position
+        {
+            get { return _parent == null ? localPosition : _parent.position + _parent.rotation * localPosition; }
+            set { localPosition = _parent == null ? value : Quaternion.Inverse(_parent.rotation) * (value - _parent.position); }
+        }
+
+        public Quaternion rotation
+        {
+            get { return _parent == null ? localRotation : _parent.rotation * localRotation; }
+            set { localRotation = _parent == null ? value : Quaternion.Inverse(_parent.rotation) * value; }
+        }
+
+        internal void Collect<T>(System.Collections.Generic.List<T> found)
+        {
+            object self = this;
+            if (self is T) found.Add((T)self);
+            foreach (Transform c in _children) c.Collect(found);
+        }
     }
 
+    public class RuntimeAnimatorController : Object { }
+
+    /// <summary>A Humanoid once tests fill humanBonesForTests (not Unity API), as Unity's
+    /// avatar maps HumanBodyBones to the rig's transforms.</summary>
     public class Animator : Behaviour
     {
-        public bool isHuman { get { return false; } }
+        public readonly System.Collections.Generic.Dictionary<HumanBodyBones, Transform> humanBonesForTests =
+            new System.Collections.Generic.Dictionary<HumanBodyBones, Transform>();
+        public bool isHuman { get { return humanBonesForTests.Count > 0; } }
         public Avatar avatar { get; set; }
-        public Transform GetBoneTransform(HumanBodyBones humanBoneId) { return null; }
+        public RuntimeAnimatorController runtimeAnimatorController { get; set; }
+        public Transform GetBoneTransform(HumanBodyBones humanBoneId)
+        {
+            Transform t;
+            return humanBonesForTests.TryGetValue(humanBoneId, out t) ? t : null;
+        }
     }
 
     public class Avatar : Object
@@ -82,12 +164,31 @@ namespace UnityEngine
     {
         public float x, y, z;
         public Vector3(float x, float y, float z) { this.x = x; this.y = y; this.z = z; }
+        public static Vector3 operator +(Vector3 a, Vector3 b) { return new Vector3(a.x + b.x, a.y + b.y, a.z + b.z); }
+        public static Vector3 operator -(Vector3 a, Vector3 b) { return new Vector3(a.x - b.x, a.y - b.y, a.z - b.z); }
     }
 
     public struct Quaternion
     {
         public float x, y, z, w;
         public Quaternion(float x, float y, float z, float w) { this.x = x; this.y = y; this.z = z; this.w = w; }
+        public static Quaternion identity { get { return new Quaternion(0, 0, 0, 1); } }
+        public static Quaternion Inverse(Quaternion q) { return new Quaternion(-q.x, -q.y, -q.z, q.w); }
+        public static Quaternion operator *(Quaternion a, Quaternion b)
+        {
+            return new Quaternion(
+                a.w * b.x + a.x * b.w + a.y * b.z - a.z * b.y,
+                a.w * b.y - a.x * b.z + a.y * b.w + a.z * b.x,
+                a.w * b.z + a.x * b.y - a.y * b.x + a.z * b.w,
+                a.w * b.w - a.x * b.x - a.y * b.y - a.z * b.z);
+        }
+        public static Vector3 operator *(Quaternion q, Vector3 v)
+        {
+            // v + 2w(u x v) + 2 u x (u x v), u the vector part
+            float cx = q.y * v.z - q.z * v.y, cy = q.z * v.x - q.x * v.z, cz = q.x * v.y - q.y * v.x;
+            float ccx = q.y * cz - q.z * cy, ccy = q.z * cx - q.x * cz, ccz = q.x * cy - q.y * cx;
+            return new Vector3(v.x + 2 * (q.w * cx + ccx), v.y + 2 * (q.w * cy + ccy), v.z + 2 * (q.w * cz + ccz));
+        }
     }
 
     public struct Rect

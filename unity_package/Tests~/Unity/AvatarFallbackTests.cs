@@ -1,0 +1,223 @@
+// FipAvatar on a stub Humanoid (GameObjects, a Transform hierarchy, an Animator whose bone map
+// the test fills; no Neck, so the head is placed through a virtual joint): Setup through the
+// Animator, stale frames blending back to the Animator's pose (with and without a
+// controller), Hold, and OnDisable putting back every bone it moved. LateUpdate and OnDisable
+// are invoked by reflection as Unity invokes them; frames come through SetSource.
+using System;
+using System.Collections.Generic;
+using System.Reflection;
+using System.Threading;
+using FipBridge.Unity;
+using NUnit.Framework;
+using UnityEngine;
+
+namespace FipBridge.Tests.UnityLayer
+{
+    [TestFixture]
+    public class AvatarFallbackTests
+    {
+        const int Neck = 12, Head = 15, LeftElbow = 18;
+
+        sealed class Humanoid
+        {
+            public GameObject Root;
+            public Animator Animator;
+            public FipAvatar Avatar;
+            public Transform[] Bones = new Transform[24];
+            public Quaternion[] Rot = new Quaternion[24];
+            public Vector3[] Pos = new Vector3[24];
+        }
+
+        /// <summary>A rig on the protocol's canonical skeleton (Unity convention), without Neck
+        /// and the hand ends, each bone under its nearest present ancestor.</summary>
+        static Humanoid Build(Vec3[] offsets)
+        {
+            var h = new Humanoid { Root = new GameObject("Avatar") };
+            h.Animator = h.Root.AddComponent<Animator>();
+            var world = new Vec3[24];
+            for (int j = 0; j < 22; j++)
+            {
+                int p = Protocol.Parents[j];
+                world[j] = p < 0 ? offsets[j] : world[p] + offsets[j];
+                if (j == Neck) continue;
+                int a = p;
+                while (a >= 0 && h.Bones[a] == null) a = Protocol.Parents[a];
+                var t = new GameObject(Protocol.HumanoidBones[j]).transform;
+                t.SetParent(a < 0 ? h.Root.transform : h.Bones[a]);
+                t.position = FipUnityMath.ToUnity(world[j]);
+                h.Bones[j] = t;
+                h.Animator.humanBonesForTests[(HumanBodyBones)Enum.Parse(typeof(HumanBodyBones), Protocol.HumanoidBones[j])] = t;
+            }
+            // A prop with a bone's name must never be taken for the bone (bones come from the Animator).
+            new GameObject("Head").transform.SetParent(h.Root.transform);
+            h.Avatar = h.Root.AddComponent<FipAvatar>();
+            h.Avatar.restPose = RestPoseSource.CurrentPose;
+            for (int j = 0; j < 24; j++)
+                if (h.Bones[j] != null) { h.Rot[j] = h.Bones[j].localRotation; h.Pos[j] = h.Bones[j].localPosition; }
+            return h;
+        }
+
+        static void Call(object o, string method)
+        {
+            MethodInfo m = o.GetType().GetMethod(method, BindingFlags.Instance | BindingFlags.NonPublic | BindingFlags.Public);
+            Assert.That(m, Is.Not.Null, method);
+            m.Invoke(o, null);
+        }
+
+        static double Angle(Quaternion a, Quaternion b) { return Quat.Angle(FipUnityMath.ToCore(a), FipUnityMath.ToCore(b)) * 180 / Math.PI; }
+        static double Distance(Vector3 a, Vector3 b) { return (FipUnityMath.ToCore(a) - FipUnityMath.ToCore(b)).Length; }
+
+        /// <summary>Worst difference between the rig's local pose and h's recorded one.</summary>
+        static void AtRecordedPose(Humanoid h, string why, double tolDeg = 0.01, double tolM = 1e-5)
+        {
+            for (int j = 0; j < 24; j++)
+            {
+                if (h.Bones[j] == null) continue;
+                Assert.That(Angle(h.Bones[j].localRotation, h.Rot[j]), Is.LessThan(tolDeg), why + ": " + Protocol.JointNames[j] + " rotation");
+                Assert.That(Distance(h.Bones[j].localPosition, h.Pos[j]), Is.LessThan(tolM), why + ": " + Protocol.JointNames[j] + " position");
+            }
+        }
+
+        static FrameMessage Bent(long seq)
+        {
+            var f = new FrameMessage { Performer = 0, Seq = seq, TimeUs = seq * 16667, Rotations = new Quat[24] };
+            for (int j = 0; j < 24; j++) f.Rotations[j] = Quat.Identity;
+            f.Rotations[Neck] = Quat.AxisAngle(new Vec3(1, 0, 0), 0.6);   // the missing neck bent: the head is placed elsewhere
+            f.Rotations[LeftElbow] = Quat.AxisAngle(new Vec3(0, 1, 0), 1.2);
+            return f;
+        }
+
+        sealed class Driven
+        {
+            public Humanoid H;
+            public PerformerBuffer Buffer = new PerformerBuffer(0, 0);
+            long _seq;
+            public Driven(Humanoid h, Vec3[] offsets) { H = h; h.Avatar.SetSource(Buffer, offsets); }
+            /// <summary>n rendered frames at 60 Hz, each with a stream frame when live.</summary>
+            public void Frames(int n, bool live, Action animator = null)
+            {
+                for (int i = 0; i < n; i++)
+                {
+                    if (live) Buffer.Push(Bent(++_seq), FipClient.Now);
+                    if (animator != null) animator();
+                    Call(H.Avatar, "LateUpdate");
+                }
+            }
+        }
+
+        [SetUp]
+        public void SetUp() { Time.unscaledDeltaTimeForTests = 1f / 60; }
+
+        [TearDown]
+        public void TearDown() { Time.unscaledDeltaTimeForTests = 0f; }
+
+        [Test]
+        public void SetupFindsTheBonesThroughTheAnimator()
+        {
+            Vec3[] offsets = StaleOffsets();
+            Humanoid h = Build(offsets);
+            Assert.That(h.Avatar.Setup(), Is.True);
+            StringAssert.StartsWith("21 of 22 bones", h.Avatar.BonesSummary);
+            StringAssert.Contains("virtual joints: Neck", h.Avatar.BonesSummary);
+        }
+
+        static Vec3[] StaleOffsets()
+        {
+            var hello = (HelloMessage)ProtocolDecoder.Decode(System.IO.File.ReadAllBytes(System.IO.Path.Combine(VectorsDir(), "hello.msgpack")));
+            return hello.RestOffsets;
+        }
+
+        static string VectorsDir()
+        {
+            string env = Environment.GetEnvironmentVariable("FIP_VECTORS");
+            if (!string.IsNullOrEmpty(env)) return env;
+            for (var d = new System.IO.DirectoryInfo(Environment.CurrentDirectory); d != null; d = d.Parent)
+                if (System.IO.Directory.Exists(System.IO.Path.Combine(d.FullName, "protocol/vectors"))) return System.IO.Path.Combine(d.FullName, "protocol/vectors");
+            throw new System.IO.DirectoryNotFoundException("protocol/vectors; set FIP_VECTORS");
+        }
+
+        [Test]
+        public void WithoutAControllerStaleFramesBlendBackToThePoseTheAvatarHad()
+        {
+            Vec3[] offsets = StaleOffsets();
+            Humanoid h = Build(offsets);
+            Assert.That(h.Avatar.Setup(), Is.True);
+            h.Avatar.blendSeconds = 0.1f;   // 6 frames at 60 Hz
+            var d = new Driven(h, offsets);
+            d.Frames(10, true);
+            Assert.That(h.Avatar.Receiving, Is.True);
+            Assert.That(h.Avatar.Weight, Is.EqualTo(1f));
+            Assert.That(Angle(h.Bones[LeftElbow].localRotation, h.Rot[LeftElbow]), Is.GreaterThan(30), "the stream bent the elbow");
+            Assert.That(Distance(h.Bones[Head].localPosition, h.Pos[Head]), Is.GreaterThan(0.01), "the placed head moved");
+
+            Thread.Sleep(300);   // past the 0.25 s stale timeout
+            d.Frames(1, false);
+            Assert.That(h.Avatar.Receiving, Is.False);
+            Assert.That(h.Avatar.Weight, Is.LessThan(1f).And.GreaterThan(0f), "blending, not snapped");
+            d.Frames(6, false);
+            Assert.That(h.Avatar.Weight, Is.EqualTo(0f));
+            AtRecordedPose(h, "blended back");
+        }
+
+        [Test]
+        public void WithAControllerTheBlendEndsOnTheAnimatorsPoseAndPlacedBonesGoBack()
+        {
+            Vec3[] offsets = StaleOffsets();
+            Humanoid h = Build(offsets);
+            h.Animator.runtimeAnimatorController = new RuntimeAnimatorController();
+            Assert.That(h.Avatar.Setup(), Is.True);
+            h.Avatar.blendSeconds = 0.1f;
+            // The Animator's clip: the right knee bent; it writes rotations only, every frame.
+            Quaternion knee = FipUnityMath.ToUnity(Quat.AxisAngle(new Vec3(1, 0, 0), -0.8)) * h.Rot[5];
+            Action animate = () => { for (int j = 0; j < 24; j++) if (h.Bones[j] != null) h.Bones[j].localRotation = j == 5 ? knee : h.Rot[j]; };
+            var d = new Driven(h, offsets);
+            d.Frames(10, true, animate);
+            Assert.That(Distance(h.Bones[Head].localPosition, h.Pos[Head]), Is.GreaterThan(0.01));
+            Thread.Sleep(300);
+            d.Frames(8, false, animate);
+            Assert.That(h.Avatar.Receiving, Is.False);
+            h.Rot[5] = knee;   // what the Animator's pose is
+            AtRecordedPose(h, "the Animator's pose, the placed head at its own offset");
+        }
+
+        [Test]
+        public void HoldKeepsTheLastPoseWhileTheAnimatorWrites()
+        {
+            Vec3[] offsets = StaleOffsets();
+            Humanoid h = Build(offsets);
+            h.Animator.runtimeAnimatorController = new RuntimeAnimatorController();
+            Assert.That(h.Avatar.Setup(), Is.True);
+            h.Avatar.whenStale = StaleFallback.Hold;
+            h.Avatar.blendSeconds = 0f;
+            Action animate = () => { for (int j = 0; j < 24; j++) if (h.Bones[j] != null) h.Bones[j].localRotation = h.Rot[j]; };
+            var d = new Driven(h, offsets);
+            d.Frames(3, true, animate);
+            Quaternion elbow = h.Bones[LeftElbow].rotation;
+            Vector3 head = h.Bones[Head].position;
+            Thread.Sleep(300);
+            d.Frames(30, false, animate);
+            Assert.That(h.Avatar.Receiving, Is.False);
+            Assert.That(Angle(h.Bones[LeftElbow].rotation, elbow), Is.LessThan(0.01));
+            Assert.That(Distance(h.Bones[Head].position, head), Is.LessThan(1e-5));
+        }
+
+        [Test]
+        public void OnDisablePutsBackWhatTheAvatarMoved()
+        {
+            Vec3[] offsets = StaleOffsets();
+            Humanoid h = Build(offsets);
+            Assert.That(h.Avatar.Setup(), Is.True);
+            var d = new Driven(h, offsets);
+            d.Frames(30, true);
+            Assert.That(Distance(h.Bones[Head].localPosition, h.Pos[Head]), Is.GreaterThan(0.01));
+            Call(h.Avatar, "OnDisable");
+            AtRecordedPose(h, "after OnDisable");
+            Assert.That(h.Avatar.Weight, Is.EqualTo(0f));
+            // Enabled again: the stream blends in from here rather than popping.
+            Call(h.Avatar, "OnEnable");
+            h.Avatar.blendSeconds = 0.5f;
+            d.Frames(1, true);
+            Assert.That(h.Avatar.Weight, Is.EqualTo(1f / 30).Within(1e-4));
+        }
+    }
+}
