@@ -175,12 +175,14 @@ def test_example_config_has_every_option_and_loads(tmp_path):
     (tmp_path / "all.toml").write_text(text)
     full = load_config(tmp_path / "all.toml")
     assert [d["type"] for d in full.inputs] == ["slimevr", "udp", "osc", "serial-frame", "replay"]
-    for d in full.inputs:   # every option an input declares appears in the example
+    import tomllib
+    raw = tomllib.loads(text)   # the tables as written: checked configs carry every default
+    for d in raw["input"]:      # every option an input declares appears in the example
         spec = registry.get_input(d["type"]) if d["type"] != "replay" else None
         if spec is not None:
-            assert set(spec.options) <= set(d), d["type"]
-    for kind, o in zip(("vmc", "vrchat"), cfg.outputs):
-        assert set(get_output(kind).options) <= set(o)
+            assert set(spec.options) <= set(d), (d["type"], set(spec.options) - set(d))
+    for o in raw["output"]:
+        assert set(get_output(o["type"]).options) <= set(o), o["type"]
 
 
 def test_a_busy_input_port_says_what_to_do():

@@ -25,8 +25,8 @@ then writes every received bone's position into the avatar (``BoneSynchronizeSin
 performer's proportions, with ``"hips"`` it collapses (every bone on its parent). No position a
 sender can choose leaves a stock EVMC4U avatar as modelled unless it is the avatar's own, so
 untick Bone Position Synchronize there (it then keeps its own proportions with either mode).
-Receivers that read only the Hips position (VSeeFace, VNyan, Warudo, VMagicMirror, EVMC4U
-with it off) see the same in both modes. ``"performer"`` stays the default because it is the
+EVMC4U with it off, and receivers that read only the Hips position (most others, by the
+project's notes), see the same in both modes. ``"performer"`` stays the default because it is the
 one that leaves a stock receiver's avatar whole; ``tests/test_output_receivers.py`` applies
 EVMC4U's rule to both.
 
