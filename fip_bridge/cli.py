@@ -55,6 +55,13 @@ def _cmd_motion_check(args) -> int:
     return 0
 
 
+def _cmd_motion_agree(args) -> int:
+    from .train.agree import agree
+    report = agree(args.a, args.b, args.joint_map_a, args.joint_map_b)
+    print(json.dumps(report, indent=2) if args.json else report["text"])
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fip-bridge", description="Real-time full-body pose from "
                                 "six IMUs and four body measurements (Fast Inertial Poser).")
@@ -109,6 +116,15 @@ def build_parser() -> argparse.ArgumentParser:
                     "as JSON, to check and pass back with --joint-map")
     mc.add_argument("--json", action="store_true")
     mc.set_defaults(func=_cmd_motion_check)
+    ma = mo.add_parser("agree", help="two exports of one take, time-aligned and scored against "
+                       "each other (SIP, Ang, Pos, per joint): how a rig's retarget agrees with "
+                       "a reference export")
+    ma.add_argument("a", help="motion file (an .amc brings the .asf of its folder)")
+    ma.add_argument("b", help="the reference export of the same take")
+    ma.add_argument("--joint-map-a", help="joint-map JSON for A (default: built-in or guessed)")
+    ma.add_argument("--joint-map-b", help="joint-map JSON for B")
+    ma.add_argument("--json", action="store_true")
+    ma.set_defaults(func=_cmd_motion_agree)
 
     from . import commands
     for mod in sorted(m.name for m in pkgutil.iter_modules(commands.__path__)):

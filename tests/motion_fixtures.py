@@ -28,15 +28,20 @@ def smpl_motion(frames: int = 90, fps: float = 60.0, seed: int = 0) -> torch.Ten
 
 
 def write_smpl_bvh(path: Path, local: torch.Tensor, fps: float, root_speed: float = 1.0,
-                   twist: torch.Tensor | None = None) -> None:
+                   twist: torch.Tensor | None = None, world: torch.Tensor | None = None,
+                   extra_spine: bool = False) -> None:
     """A BVH of the SMPL tree in centimetres with ZXY channels.
 
     ``twist`` (24, 3, 3) gives every joint's frame a constant rotation, so the file's zero
-    pose is not a T-pose (as in Bandai's rig); frame 0 is then the T-pose.
+    pose is not a T-pose (as in Bandai's rig); frame 0 is then the T-pose. ``world`` turns
+    the whole motion (e.g. into a Z-up world); ``extra_spine`` inserts a joint halfway
+    between spine1 and spine2 that never turns on its own (a rig with one more spine bone).
     """
     canon = canonical_tpose()
     q = torch.eye(3, dtype=torch.float64).repeat(24, 1, 1) if twist is None else twist
     glob = _local_to_global(local)
+    if world is not None:
+        glob = world @ glob
     src_glob = glob @ q  # source joint frame = SMPL frame turned by q
     src_local = torch.cat((src_glob[:, :1], q[None, [max(p, 0) for p in J.PARENTS[1:]]].transpose(-1, -2)
                            @ glob[:, [max(p, 0) for p in J.PARENTS[1:]]].transpose(-1, -2)
@@ -50,6 +55,13 @@ def write_smpl_bvh(path: Path, local: torch.Tensor, fps: float, root_speed: floa
         off = canon[j] - canon[p] if p >= 0 else torch.zeros(3, dtype=torch.float64)
         if p >= 0:
             off = q[p].T @ off  # the bone as the parent's (turned) frame sees it
+        if extra_spine and j == 6:   # spine1b: half of spine1's bone, no turn of its own
+            order[-1:] = [-1, j]    # its channels come first
+            lines.append(f"{pad}JOINT spine1b")
+            lines.append(pad + "{")
+            lines.append(f"{pad}  OFFSET " + " ".join(f"{50 * x:.6f}" for x in off.tolist()))
+            lines.append(f"{pad}  CHANNELS 3 Zrotation Xrotation Yrotation")
+            off, pad, depth = off / 2, pad + "  ", depth + 1
         lines.append(f"{pad}{'ROOT' if p < 0 else 'JOINT'} {J.JOINT_NAMES[j]}")
         lines.append(pad + "{")
         lines.append(f"{pad}  OFFSET " + " ".join(f"{100 * x:.6f}" for x in off.tolist()))
@@ -61,6 +73,8 @@ def write_smpl_bvh(path: Path, local: torch.Tensor, fps: float, root_speed: floa
         if not kids:
             lines.extend([f"{pad}  End Site", pad + "  {", f"{pad}    OFFSET 0 0 0", pad + "  }"])
         lines.append(pad + "}")
+        if extra_spine and j == 6:
+            lines.append(pad[:-2] + "}")
 
     emit(0, 0)
     n = local.shape[0]
@@ -68,6 +82,10 @@ def write_smpl_bvh(path: Path, local: torch.Tensor, fps: float, root_speed: floa
     root = torch.zeros(n, 3, dtype=torch.float64)
     root[:, 1] = 0.95
     root[:, 2] = torch.arange(n, dtype=torch.float64) / fps * root_speed
+    if world is not None:
+        root = root @ world.T
+    eye = torch.eye(3, dtype=torch.float64).expand(n, 1, 3, 3)
+    src_local = torch.cat((src_local, eye), dim=1)   # index -1: the extra joint's rotation
     zxy = _matrix_to_zxy(src_local[:, order])
     for f in range(n):
         vals = [100 * x for x in root[f].tolist()] + zxy[f].reshape(-1).tolist()

@@ -20,7 +20,8 @@ MOTION_SUFFIXES = (".bvh", ".asf", ".amc")
 _TAR_SUFFIXES = (".tar", ".tar.gz", ".tgz", ".tar.xz", ".txz", ".tar.bz2", ".tbz2")
 ARCHIVE_SEP = "::"  # "archive.tar.xz::member/path.bvh"
 LICENCES = {"cmu-asfamc": "CMU", "cmu-bvh": "CMU", "cmu-dance": "CMU",
-            "bandai-1": "CC-BY-NC-4.0", "bandai-2": "CC-BY-NC-4.0", "reactidle": "MIT"}
+            "bandai-1": "CC-BY-NC-4.0", "bandai-2": "CC-BY-NC-4.0", "reactidle": "MIT",
+            "hdm05": "CC-BY-SA-3.0"}
 
 Opener = Callable[[], bytes]
 
@@ -82,7 +83,9 @@ def guess_meta(name: str) -> dict:
     ``{subject}_{take}`` (or a path containing "cmu"); ``cmu-dance/{salsa,indian,martial}/
     NN.bvh`` (no subject ids: each style is one group, since CMU's salsa takes are one
     couple's, subjects 60/61, and its Indian dance one dancer's); ReActIdle
-    ``reactidle/.../NNN_{acted,genuine}.bvh`` (NNN is the person); anything else "custom".
+    ``reactidle/.../NNN_{acted,genuine}.bvh`` (NNN is the person); HDM05
+    ``HDM_{actor}_{class}_{take}_120.amc`` (and the actor's ``HDM_{actor}.asf``); anything
+    else "custom".
     """
     full = name.replace("\\", "/").lower()
     p = _inner(name)
@@ -92,6 +95,12 @@ def guess_meta(name: str) -> dict:
     cmu = re.match(r"(\d+)_(\d+)$", stem)
     dance = re.search(r"cmu-dance/(salsa|indian|martial)/", full)
     idle = re.match(r"(\d+)_(acted|genuine)$", stem)
+    hdm = re.match(r"hdm_([a-z]+)(?:_(.+)_(\d+)_\d+)?$", stem.lower())
+    if hdm and ext in (".amc", ".asf"):
+        meta.update(corpus="hdm05", subject=hdm.group(1), licence=LICENCES["hdm05"])
+        if hdm.group(2):
+            meta.update(content=hdm.group(2), take=hdm.group(3))
+        return meta
     if dance and ext == ".bvh":
         meta.update(corpus="cmu-dance", subject=dance.group(1), style=dance.group(1),
                     licence=LICENCES["cmu-dance"])

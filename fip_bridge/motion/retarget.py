@@ -32,6 +32,7 @@ import torch
 from ..body import joints as J
 from ..body import kinematics as K
 from ..body import rotations as R
+from .canonical import canonical_frames
 from .source import SourceMotion
 
 Tensor = torch.Tensor
@@ -201,23 +202,19 @@ def retarget(src: SourceMotion, jmap: JointMap | None = None) -> tuple[Retargete
     zero = _source_fk(torch.eye(3, dtype=torch.float64).expand(1, len(src.parents), 3, 3),
                       torch.as_tensor(src.offsets, dtype=torch.float64)[None], src.parents)
     fixed = isinstance(jmap.rest, dict) and "rotations" in jmap.rest  # fixed for the rig
-    arm_frames: list = []
-    if jmap.rest == "auto":
-        glob_s, pos_s, ref_glob, ref_pos, arm_frames = _auto_reference(res, glob_s, pos_s, zero)
+    if jmap.rest == "auto":   # a rig no map knows may be Z-up: the canonical rules need Y up
+        glob_s, pos_s, zero = _upright_world(res, glob_s, pos_s, zero)
+        ref_glob, ref_pos = _auto_reference(res, glob_s, pos_s, zero)
     elif fixed or jmap.rest == "zero":
         ref_glob, ref_pos = zero
     else:  # one frame of the clip
         ref_glob, ref_pos = _frame(glob_s, pos_s, jmap.rest["frame"])
     ref_smpl = res.positions(ref_glob, ref_pos)[0]
+    fallback: list[str] = []
     if fixed:
         a = R.quat_to_matrix(torch.tensor(jmap.rest["rotations"], dtype=torch.float64))
     else:
-        a = _tpose_frames(ref_smpl, ref_glob[0, rs], canon, none, jmap.rest != "zero")
-    for arm, k in arm_frames:
-        # each arm's twist from the frame it hangs straightest in (a bent arm's swing into
-        # the T-pose would turn it about the bone by up to 180 deg)
-        g, p = _frame(glob_s, pos_s, k)
-        a[arm] = _tpose_frames(res.positions(g, p)[0], g[0, rs], canon, none, True)[arm]
+        a, fallback = canonical_frames(glob_s[:, rs], res.positions(glob_s, pos_s), canon)
     leg = lambda p: (p[4] - p[1]).norm() + (p[7] - p[4]).norm()
     scale = float(leg(ref_smpl) / leg(canon))  # subject / canonical size, for unmapped leaves
     # the subject's rest skeleton: its reference-pose bones, carried into the T-pose by A
@@ -244,34 +241,31 @@ def retarget(src: SourceMotion, jmap: JointMap | None = None) -> tuple[Retargete
         pos_t[:, j] = pos_t[:, p] + glob[:, p] @ (rest[j] - rest[p])
     local = K.global_to_local(glob)
     out = Retargeted(src.name, local.float(), pos_t[:, 0].float(), rest.float(), src.fps,
-                     dict(src.meta, joint_map=jmap.name))
+                     dict(src.meta, joint_map=jmap.name, canonical_fallback=fallback))
     return out, fidelity(out, pos_t)
 
 
-def _auto_reference(res: _Resolver, glob: Tensor, pos: Tensor, zero) -> tuple[Tensor, ...]:
-    """rest "auto": the motion turned so that the body's up is +Y (Z-up files too), the
-    reference pose: the zero pose if it stands upright (legs down, spine up), else the
-    clip's most upright frame (rigs whose zero pose is no pose, e.g. bones along local X),
-    and in that case, per arm, its joints and the frame where it hangs straightest."""
-    p = res.positions(glob, pos)
-    up = (p[:, 15] - p[:, 0]).mean(0)          # pelvis -> head, over the clip
+def _upright_world(res: _Resolver, glob: Tensor, pos: Tensor, zero) -> tuple:
+    """The motion turned so that the body's up (pelvis -> head over the clip, snapped to the
+    nearest axis) is +Y; SMPL points are linear in the source's, so they turn too."""
+    up = (res.positions(glob, pos)[:, 15] - res.positions(glob, pos)[:, 0]).nanmean(0)
     axes = torch.cat((torch.eye(3), -torch.eye(3))).double()
-    w = R.rotation_between(axes[int((axes @ up).argmax())], _UP)
-    glob, pos, p = w @ glob, pos @ w.T, p @ w.T   # SMPL points are linear in the source's
-    zero = (w @ zero[0], zero[1] @ w.T)
+    w = R.rotation_between(axes[int((axes @ up.nan_to_num(0.0)).argmax())], _UP)
+    return w @ glob, pos @ w.T, (w @ zero[0], zero[1] @ w.T)
+
+
+def _auto_reference(res: _Resolver, glob: Tensor, pos: Tensor, zero) -> tuple[Tensor, Tensor]:
+    """rest "auto": the pose the subject's rest skeleton is read from: the zero pose if it
+    stands upright (legs down, spine up), else the clip's most upright frame (rigs whose
+    zero pose is no pose, e.g. bones along local X)."""
     unit = lambda v: v / v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
 
     def upright(p: Tensor) -> Tensor:   # (T, 24, 3) -> (T,) the worst of legs and spine
         legs = unit(p[:, [7, 8]] - p[:, [1, 2]]) @ -_UP
         return torch.minimum(legs.amin(-1), unit(p[:, 12] - p[:, 0]) @ _UP)
     if float(upright(res.positions(*zero))[0]) > 0.9:
-        return glob, pos, zero[0], zero[1], []
-    arms = []
-    for side in "LR":   # upper arm and forearm hanging straight down
-        sh, el, wr = (J.JOINT_INDEX[f"{side}_{n}"] for n in ("shoulder", "elbow", "wrist"))
-        hang = unit(p[:, el] - p[:, sh]) @ -_UP + unit(p[:, wr] - p[:, el]) @ -_UP
-        arms.append(([sh, el, wr, J.JOINT_INDEX[f"{side}_hand"]], int(hang.argmax())))
-    return (glob, pos, *_frame(glob, pos, int(upright(p).argmax())), arms)
+        return zero
+    return _frame(glob, pos, int(upright(res.positions(glob, pos)).argmax()))
 
 
 def _frame(glob: Tensor, pos: Tensor, k: int) -> tuple[Tensor, Tensor]:

@@ -43,8 +43,9 @@ SPLIT_FRACTIONS = {"test": 0.12, "val": 0.06}  # of each corpus family's frames
 # couple, ReActIdle people. Bandai has no actor ids, so its held-out styles (by fraction)
 # measure unseen content and style of the same three actors.
 HOLDOUT = {
-    "test": ("cmu:03", "cmu:14", "cmu:salsa", "reactidle:001", "reactidle:007", "reactidle:012"),
-    "val": ("cmu:10", "cmu:16", "reactidle:004", "reactidle:009"),
+    "test": ("cmu:03", "cmu:14", "cmu:salsa", "reactidle:001", "reactidle:007", "reactidle:012",
+             "hdm05:dg"),
+    "val": ("cmu:10", "cmu:16", "reactidle:004", "reactidle:009", "hdm05:mm"),
 }
 # The shipped model's split of the open corpus beyond HOLDOUT (checked against the builder's
 # split by tests/test_honest_data.py): the groups it trained on, and Bandai's styles held out

@@ -44,6 +44,9 @@ def check_sources(sources, joint_map: str | None = None, limit: int | None = Non
                 {"name": used.name, "description": used.description, "rest": used.rest,
                  "joints": used.joints}, indent=1))
         c.setdefault("maps", set()).add(used.name)
+        for name in clip.meta.get("canonical_fallback", ()):
+            c.setdefault("fallback", {}).setdefault(name, 0)
+            c["fallback"][name] += 1
         n = clip.local_rot.shape[0]
         c["clips"] += 1
         c["frames"] += n
@@ -62,12 +65,17 @@ def check_sources(sources, joint_map: str | None = None, limit: int | None = Non
         r = {"clips": c["clips"], "frames": c["frames"], "pos_mean_mm": w(c["pos"]) * 1000,
              "pos_max_mm": c["pos_max"] * 1000, "dir_mean_deg": w(c["dir"]),
              "dir_max_deg": c["dir_max"], "joint_maps": sorted(c.get("maps", ())),
-             "subject_height_arm_leg_m": c["subjects"]}
+             "subject_height_arm_leg_m": c["subjects"],
+             "canonical_fallback_clips": dict(sorted(c.get("fallback", {}).items()))}
         report["corpora"][corpus] = r
         lines.append(f"{corpus:11s} {r['clips']:5d} clips {r['frames']:8d} frames  position "
                      f"mean {r['pos_mean_mm']:.4f} mm max {r['pos_max_mm']:.4f} mm  bone direction "
                      f"mean {r['dir_mean_deg']:.4f} deg max {r['dir_max_deg']:.4f} deg  joint "
                      f"map {', '.join(r['joint_maps']) or '-'}")
+        if r["canonical_fallback_clips"]:   # motion.canonical's rules that lacked the body
+            lines.append("  canonical frame from the parent's (too little upright or bent-limb "
+                         "motion, or a point the rig lacks), clips per joint: " + ", ".join(
+                             f"{j} {n}" for j, n in r["canonical_fallback_clips"].items()))
     if skipped:
         lines.append(f"skipped {len(skipped)}: " + "; ".join(skipped))
     report["text"] = "\n".join(lines)
