@@ -49,7 +49,8 @@ SENSOR_POSITION = {
     "POSITION_LEFT_UPPER_ARM": 15, "POSITION_RIGHT_UPPER_ARM": 16,
     "POSITION_LEFT_HAND": 17, "POSITION_RIGHT_HAND": 18,
     "POSITION_LEFT_SHOULDER": 19, "POSITION_RIGHT_SHOULDER": 20,
-    "POSITION_LEFT_THUMB_PROXIMAL": 21, "POSITION_RIGHT_LITTLE_DISTAL": 50,
+    "POSITION_LEFT_THUMB_PROXIMAL": 21, "POSITION_RIGHT_THUMB_PROXIMAL": 36,
+    "POSITION_RIGHT_LITTLE_DISTAL": 50,
 }
 # The six trackers a FIP set is: tracker k announces ORDER[k].
 ORDER = ("POSITION_HEAD", "POSITION_HIP", "POSITION_LEFT_LOWER_ARM", "POSITION_RIGHT_LOWER_ARM",
@@ -214,6 +215,8 @@ def main() -> None:
     ap.add_argument("--trackers", type=int, default=6)
     ap.add_argument("--no-bundles", action="store_true")
     ap.add_argument("--no-positions", action="store_true", help="announce no body position")
+    ap.add_argument("--positions", help="comma-separated SENSOR_POSITION names, tracker k "
+                    "announcing the k-th (default: the six of ORDER)")
     ap.add_argument("--sequence", type=float, nargs=2, metavar=("DELAY", "WINDOW"),
                     help="move one tracker at a time (tracker k in [DELAY + k WINDOW, +WINDOW))")
     ap.add_argument("--imu-rotation", choices=sorted(DEG), default="DEG_270",
@@ -222,8 +225,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0)
     args = ap.parse_args()
     host, _, port = args.server.rpartition(":")
+    order = args.positions.split(",") if args.positions else ORDER
     trackers = [Tracker(k, (host, int(port)), args.protocol, not args.no_bundles,
-                        None if args.no_positions else ORDER[k % len(ORDER)],
+                        None if args.no_positions else order[k % len(order)],
                         tuple(args.sequence) if args.sequence else None, args.imu_rotation)
                 for k in range(args.trackers)]
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))   # say how it went when stopped

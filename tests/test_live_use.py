@@ -161,8 +161,9 @@ def test_readme_udp_command_with_the_example_sender_calibrates_and_streams(tmp_p
 
 @pytest.mark.parametrize("protocol,bundles", [(22, True), (21, False)])
 def test_readme_slimevr_command_with_six_emulated_trackers(tmp_path, protocol, bundles):
-    """No config file: the trackers announce head, hip, lower arms and lower legs and are
-    placed on performer 0; VMC and VRChat reach independent receivers on their ports."""
+    """No config file: the trackers announce head, hip, lower arms and lower legs with the
+    firmware's SensorPosition numbers (the emulator's, from sensorposition.h) and are placed
+    on performer 0; VMC and VRChat reach independent receivers on their ports."""
     rx = {}
     for name, port in (("vmc", 39539), ("vrchat", 9000)):
         if port_free(port, socket.SOCK_DGRAM):
@@ -194,8 +195,8 @@ def test_readme_slimevr_command_with_six_emulated_trackers(tmp_path, protocol, b
         assert 0 < min(times) and max(times) < 120   # seconds since the server started
     if "vrchat" in rx:
         addrs = {a for a, _ in osc["vrchat"]}
-        assert {f"/tracking/trackers/{i}/{k}" for i in range(1, 9)
-                for k in ("position", "rotation")} <= addrs
+        assert {f"/tracking/trackers/{i}/{k}" for i in list(range(1, 9)) + ["head"]
+                for k in ("position", "rotation")} <= addrs   # the head aligns by default
     assert code in (0, 130)
     want = "connected+bundles" if bundles else "connected"
     assert said.split() == [want] * 6, said   # every tracker answered, bundles as negotiated

@@ -6,6 +6,12 @@ body positions with the firmware's own numbers."""
 from __future__ import annotations
 
 import math
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +21,7 @@ import slimevr_emulator as emu
 from fip_bridge.body import frames, rotations
 from fip_bridge.sensors import registry
 from fip_bridge.sensors.wire.slimevr import HANDSHAKE_REPLY, SlimeVRParser
+from live_fixtures import interrupt
 
 B = frames.ZUP_TO_YUP.double()   # the tracker's Z-up world in the model frame
 MAC = bytes((2, 0, 0, 0, 0, 7))
@@ -204,3 +211,37 @@ def test_the_options_are_checked(key, value, needle):
     with pytest.raises(ValueError, match=needle) as e:
         registry.check_input({"type": "slimevr", key: value}, spec)
     assert str(e.value).startswith(key)
+
+
+def test_serve_names_the_positions_it_cannot_place(tmp_path):
+    """Live: ``fip-bridge serve`` with emulated trackers (another process) announcing, by the
+    firmware's numbers, HIP, WAIST, LEFT_UPPER_LEG and RIGHT_THUMB_PROXIMAL (36): the hip is
+    placed, each other is named in the line that asks for it to be placed."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {**os.environ, "HOME": str(tmp_path), "FIP_BRIDGE_SENSOR_HOST": "127.0.0.1",
+           "PYTHONUNBUFFERED": "1"}
+    err = tmp_path / "err.txt"
+    server = subprocess.Popen(
+        [sys.executable, "-m", "fip_bridge.cli", "serve", "--input", f"slimevr:port={port}",
+         "--port", "0", "--runner", "fast"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+        stderr=open(err, "w"), text=True)
+    try:
+        end = time.monotonic() + 120
+        while "Ctrl-C to stop" not in server.stdout.readline():
+            assert server.poll() is None and time.monotonic() < end, err.read_text()[-3000:]
+        emu = subprocess.run(
+            [sys.executable, str(Path(__file__).parent / "slimevr_emulator.py"), "--server",
+             f"127.0.0.1:{port}", "--trackers", "4", "--seconds", "4", "--positions",
+             "POSITION_HIP,POSITION_WAIST,POSITION_LEFT_UPPER_LEG,POSITION_RIGHT_THUMB_PROXIMAL"],
+            env=env, capture_output=True, text=True, timeout=60)
+        assert emu.stdout.split() == ["connected+bundles"] * 4, emu
+    finally:
+        interrupt(server)
+    log = err.read_text()
+    assert "02:00:00:00:00:01:0 announces its place: performer 0 pelvis" in log, log[-3000:]
+    for k, part in ((2, "waist"), (3, "left upper leg"), (4, "right thumb proximal")):
+        assert (f"02:00:00:00:00:{k:02X}:0 is not assigned (announces {part}, which FIP has "
+                "no site for)") in log, log[-3000:]
+    assert "Traceback" not in log
