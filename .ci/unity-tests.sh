@@ -114,8 +114,9 @@ fi
 
 (cd "$OUT" && nunit-console -nologo -noshadow FipBridge.Tests.dll FipBridge.UnityTests.dll -xml=TestResult.xml >nunit.log 2>&1) || true
 [ -f "$OUT/TestResult.xml" ] || { tail -40 "$OUT/nunit.log" >&2; echo "C# tests: 0 passed, 1 failed"; exit 1; }
-# The measurements the tests print (bytes per frame, liveness timings, missing-bone errors).
-grep -hE '^\.*(alloc|liveness|missing bones|missing Chest)[^:]*:' "$OUT/nunit.log" | sed -E 's/^\.+//' || true
+# The measurements the tests print (bytes per frame, liveness timings, missing-bone errors,
+# the connect error messages).
+grep -hE '^\.*(alloc|liveness|missing bones|missing Chest|connect error)[^:]*:' "$OUT/nunit.log" | sed -E 's/^\.+//' || true
 
 python3 - "$OUT/TestResult.xml" "$LIVE_ERROR" <<'EOF'
 import sys, xml.etree.ElementTree as ET

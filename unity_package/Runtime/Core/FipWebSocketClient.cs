@@ -4,7 +4,8 @@
 // Liveness: TCP can take minutes to notice a dead peer (Wi-Fi drop, a suspended headset, a
 // frozen server), so a watchdog aborts the connection when nothing has arrived for
 // LivenessTimeoutSeconds (the server answers the heartbeat's pings, so even an idle server
-// talks), and a connect attempt that hangs is given up after ConnectTimeoutSeconds.
+// talks), and a connect attempt that hangs is given up after ConnectTimeoutSeconds. A failed
+// connect is explained by HandshakeProbe (token, path, refused, unreachable) in LastError.
 using System;
 using System.Net.WebSockets;
 using System.Threading;
@@ -59,6 +60,7 @@ namespace FipBridge
         volatile ConnectionState _state = ConnectionState.Stopped;
         volatile ClientWebSocket _ws;
         volatile string _lastError = "";
+        volatile ConnectFailure _lastFailure = ConnectFailure.None;
         readonly SemaphoreSlim _sendLock = new SemaphoreSlim(1, 1);
         readonly Random _random = new Random();
         CancellationTokenSource _cts;
@@ -129,6 +131,8 @@ namespace FipBridge
 
         public ConnectionState State { get { return _state; } }
         public string LastError { get { return _lastError; } }
+        /// <summary>Why the last connect failed (HandshakeProbe); None once connected.</summary>
+        public ConnectFailure LastFailure { get { return _lastFailure; } }
         /// <summary>Connections dropped because the server went silent.</summary>
         public long LivenessTimeouts { get { return Interlocked.Read(ref _livenessTimeouts); } }
         /// <summary>Seconds since the last message (or since connecting).</summary>
@@ -222,7 +226,7 @@ namespace FipBridge
                 using (var ws = new ClientWebSocket())
                 using (var link = CancellationTokenSource.CreateLinkedTokenSource(ct))
                 {
-                    bool timedOut = false, dead = false;
+                    bool timedOut = false, dead = false, opened = false;
                     try
                     {
                         // Raced against a delay: mono's ConnectAsync ignores cancellation
@@ -243,9 +247,11 @@ namespace FipBridge
                         await connect.ConfigureAwait(false);
                         lock (_stateLock) { if (Current(gen)) _ws = ws; }
                         attempt = 0;
+                        opened = true;
                         Touch();
                         Interlocked.Increment(ref _connects);
                         _lastError = "";
+                        _lastFailure = ConnectFailure.None;
                         SetState(ConnectionState.Connected, gen);
                         var connected = Connected;
                         if (connected != null) connected();
@@ -256,8 +262,9 @@ namespace FipBridge
                     catch (Exception e)
                     {
                         if (ct.IsCancellationRequested) break;
-                        if (timedOut) _lastError = "connect timed out after " + ConnectTimeoutSeconds + " s (is the server running and reachable?)";
-                        else if (!dead) _lastError = Describe(e);
+                        string why = timedOut ? "connect timed out after " + ConnectTimeoutSeconds + " s (is the server running and reachable?)" : Describe(e);
+                        if (!opened) why = Diagnosed(why);   // the runtime's words rarely say which of URL, token, server
+                        if (!dead) _lastError = why;
                     }
                     finally
                     {
@@ -306,6 +313,15 @@ namespace FipBridge
                     }
                 }
             }
+        }
+
+        /// <summary>A failed connect, explained by HandshakeProbe (runtimeWords when it found
+        /// nothing wrong: a failure that has passed, or one it cannot see).</summary>
+        string Diagnosed(string runtimeWords)
+        {
+            ConnectDiagnosis d = HandshakeProbe.Diagnose(Uri, Math.Min(3.0, Math.Max(0.5, ConnectTimeoutSeconds)));
+            _lastFailure = d.Message == null ? ConnectFailure.Other : d.Failure;
+            return d.Message ?? runtimeWords;
         }
 
         /// <summary>Mark an abandoned task's eventual exception as seen.</summary>

@@ -78,13 +78,14 @@ namespace FipBridge.Tests
                     socket.StateChanged += (s, why) => { lock (states) states.Add(s); };
                     socket.Start();
                     var end = DateTime.UtcNow.AddSeconds(10);
-                    while (!socket.LastError.Contains("connect timed out") || CountOf(states, ConnectionState.Connecting) < 2)
+                    while (socket.LastFailure != ConnectFailure.NoAnswer || CountOf(states, ConnectionState.Connecting) < 2)
                     {
                         while (listener.Pending()) accepted.Add(listener.AcceptTcpClient());
                         if (DateTime.UtcNow > end) Assert.Fail("no connect timeout after 10 s; last error: " + socket.LastError);
                         Thread.Sleep(20);
                     }
                     Assert.That(socket.Connects, Is.EqualTo(0));
+                    StringAssert.Contains("accepted the connection but sent no answer", socket.LastError);
                     Assert.That(CountOf(states, ConnectionState.WaitingToReconnect), Is.GreaterThanOrEqualTo(1));
                     socket.Stop();
                     Assert.That(socket.State, Is.EqualTo(ConnectionState.Stopped));

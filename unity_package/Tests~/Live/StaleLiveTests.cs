@@ -1,14 +1,12 @@
 // Stale frames against a real server (issue 26): a `fip-bridge demo` this test starts on a
-// port of its own (FIP_LIVE_DEMO, set by .ci/unity-tests.sh, is the command without --port),
-// frozen with SIGSTOP, resumed, killed with SIGKILL and started again on the same port. A
-// game loop (every 5 ms: the "Animator" writes its pose, then the AvatarDriver runs, as
-// FipAvatar.LateUpdate does) must show Receiving false within the stale timeout each time,
-// with the fallback on the rig: blended back to the Animator's pose after SIGSTOP, the last
-// pose held after the kill; and the stream back by itself after SIGCONT and the restart.
+// port of its own (DemoServer), frozen with SIGSTOP, resumed, killed with SIGKILL and
+// started again on the same port. A game loop (every 5 ms: the "Animator" writes its pose,
+// then the AvatarDriver runs, as FipAvatar.LateUpdate does) must show Receiving false within
+// the stale timeout each time, with the fallback on the rig: blended back to the Animator's
+// pose after SIGSTOP, the last pose held after the kill; and the stream back by itself after
+// SIGCONT and the restart.
 using System;
 using System.Diagnostics;
-using System.Net;
-using System.Net.Sockets;
 using System.Threading;
 using NUnit.Framework;
 
@@ -17,60 +15,6 @@ namespace FipBridge.Tests
     [TestFixture]
     public class StaleLiveTests
     {
-        sealed class Server : IDisposable
-        {
-            Process _p;
-            public readonly int Port;
-            readonly string _command, _log;
-
-            public Server(string command, int port, string log) { _command = command; Port = port; _log = log; }
-
-            public void Start()
-            {
-                // exec: the pid is the server's own, so the signals reach it.
-                string sh = "exec " + _command + " --port " + Port + " >>'" + _log + "' 2>&1";
-                _p = Process.Start(new ProcessStartInfo("/bin/sh", "-c \"" + sh.Replace("\"", "\\\"") + "\"") { UseShellExecute = false });
-                var end = DateTime.UtcNow.AddSeconds(90);
-                while (!Accepts(Port))
-                {
-                    if (_p.HasExited) Assert.Fail("fip-bridge demo exited (" + _p.ExitCode + "); see " + _log);
-                    if (DateTime.UtcNow > end) Assert.Fail("fip-bridge demo did not listen within 90 s; see " + _log);
-                    Thread.Sleep(100);
-                }
-            }
-
-            public void Signal(string signal)
-            {
-                using (Process k = Process.Start(new ProcessStartInfo("kill", "-" + signal + " " + _p.Id) { UseShellExecute = false }))
-                    k.WaitForExit();
-            }
-
-            public void Kill()
-            {
-                if (_p == null || _p.HasExited) return;
-                Signal("CONT");   // a stopped process dies only once continued
-                Signal("KILL");
-                _p.WaitForExit(10000);
-            }
-
-            public void Dispose() { Kill(); }
-        }
-
-        static bool Accepts(int port)
-        {
-            try { using (var c = new TcpClient()) { c.Connect(IPAddress.Loopback, port); return true; } }
-            catch (SocketException) { return false; }
-        }
-
-        static int FreePort()
-        {
-            var l = new TcpListener(IPAddress.Loopback, 0);
-            l.Start();
-            int port = ((IPEndPoint)l.LocalEndpoint).Port;
-            l.Stop();
-            return port;
-        }
-
         /// <summary>The game loop on a stub rig (no Neck: the head is placed).</summary>
         sealed class Game
         {
@@ -147,11 +91,10 @@ namespace FipBridge.Tests
         [Test]
         public void AFrozenKilledAndRestartedServerLeavesNoFrozenAvatar()
         {
-            string command = Environment.GetEnvironmentVariable("FIP_LIVE_DEMO");
-            if (string.IsNullOrEmpty(command)) Assert.Ignore("FIP_LIVE_DEMO is not set (run .ci/unity-tests.sh)");
-            string log = System.IO.Path.Combine(System.IO.Path.GetTempPath(), "fip-stale-live-" + Process.GetCurrentProcess().Id + ".log");
-            int port = FreePort();
-            using (var server = new Server(command, port, log))
+            string command = DemoServer.Command();
+            string log = DemoServer.LogPath("stale");
+            int port = DemoServer.FreePort();
+            using (var server = new DemoServer(command, port, log))
             using (var client = new FipClient("ws://127.0.0.1:" + port + "/ws"))
             {
                 server.Start();
