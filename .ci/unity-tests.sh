@@ -1,16 +1,17 @@
 #!/usr/bin/env bash
-# C# tests of the Unity package (unity_package/, issues 5 and 14), without Unity: compile
-# Runtime/Core alone, then Runtime/Unity, Editor and the sample against the hand-written
+# C# tests of the Unity package (unity_package/, issues 5, 14 and 26), without Unity: compile
+# Runtime/Core alone, then Runtime/Unity, Editor and the samples against the hand-written
 # UnityEngine / UnityEditor stubs in unity_package/Tests~/Stubs, all with -warnaserror, three
 # times: as for Unity 2021.3, with UNITY_2023_1_OR_NEWER (Unity 6: FindObjectOfType is an
-# obsolete error there) and with UNITY_WEBGL (the WebGL guard). Run the NUnit tests (Core, and
-# the Unity layer against the stubs), including the live ones against two real
-# `fip-bridge demo` servers on 127.0.0.1 (started and stopped here by pid): one next to a
-# Python client recording the same frames, one that the liveness test freezes with SIGSTOP;
-# the stale-frames test starts a third itself (FIP_LIVE_DEMO), freezes, kills and restarts it.
+# obsolete error there) and with UNITY_WEBGL (the WebGL guard); the Network Pose sample's
+# Netcode half against a Netcode stub. Run the NUnit tests (Core, and the Unity layer against
+# the stubs), including the live ones against two real `fip-bridge demo` servers on 127.0.0.1
+# (started and stopped here by pid): one next to a Python client recording the same frames,
+# one that the liveness test freezes with SIGSTOP; the stale-frames and connect-error tests
+# start their own (FIP_LIVE_DEMO): frozen, killed and restarted, and one with --token.
 # Checks the release files (unity_package/Tools~/release.py check). Prints the measured
-# allocation and liveness lines, then "C# tests: N passed, N failed"; fails if any failed
-# or none ran.
+# allocation, liveness, connect-error and pose-codec lines, then "C# tests: N passed, N
+# failed"; fails if any failed or none ran.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PKG=unity_package
@@ -59,6 +60,11 @@ for defines in -define:UNITY_2023_1_OR_NEWER -define:UNITY_WEBGL -define:FIP_PLA
     "${MCS[@]}" $defines -out:"$OUT/FipBridge.Samples.dll" -r:"$OUT/UnityEngine.dll" -r:"$OUT/FipBridge.Core.dll" \
         -r:"$OUT/FipBridge.Unity.dll" $(src "$PKG/Samples~")
 done
+# The Network Pose sample's Netcode half, against a Netcode stub (Unity compiles it only with
+# com.unity.netcode.gameobjects installed, as FIP_NETCODE).
+"${MCS[@]}" -out:"$OUT/Unity.Netcode.Runtime.dll" -r:"$OUT/UnityEngine.dll" "$PKG/Tests~/Stubs/UnityNetcode.cs"
+"${MCS[@]}" -define:FIP_NETCODE -out:"$OUT/FipBridge.Samples.Netcode.dll" -r:"$OUT/UnityEngine.dll" -r:"$OUT/FipBridge.Core.dll" \
+    -r:"$OUT/FipBridge.Unity.dll" -r:"$OUT/Unity.Netcode.Runtime.dll" $(src "$PKG/Samples~/NetworkPose")
 "${MCS[@]}" -out:"$OUT/FipBridge.Tests.dll" -r:"$OUT/FipBridge.Core.dll" -r:"$NUNIT" \
     $(src "$PKG/Tests~/Core" "$PKG/Tests~/Live")
 "${MCS[@]}" -out:"$OUT/FipBridge.UnityTests.dll" -r:"$OUT/FipBridge.Core.dll" -r:"$OUT/FipBridge.Unity.dll" \
@@ -115,8 +121,8 @@ fi
 (cd "$OUT" && nunit-console -nologo -noshadow FipBridge.Tests.dll FipBridge.UnityTests.dll -xml=TestResult.xml >nunit.log 2>&1) || true
 [ -f "$OUT/TestResult.xml" ] || { tail -40 "$OUT/nunit.log" >&2; echo "C# tests: 0 passed, 1 failed"; exit 1; }
 # The measurements the tests print (bytes per frame, liveness timings, missing-bone errors,
-# the connect error messages).
-grep -hE '^\.*(alloc|liveness|missing bones|missing Chest|connect error)[^:]*:' "$OUT/nunit.log" | sed -E 's/^\.+//' || true
+# the connect error messages, the pose codec's sizes and errors).
+grep -hE '^\.*(alloc|liveness|missing bones|missing Chest|connect error|pose codec)[^:]*:' "$OUT/nunit.log" | sed -E 's/^\.+//' || true
 
 python3 - "$OUT/TestResult.xml" "$LIVE_ERROR" <<'EOF'
 import sys, xml.etree.ElementTree as ET

@@ -19,6 +19,9 @@ from pathlib import Path
 NAME = "com.fipbridge.unity"
 IMPORTERS = {".cs": "MonoImporter", ".asmdef": "AssemblyDefinitionImporter",
              ".md": "TextScriptImporter", ".txt": "TextScriptImporter", ".json": "TextScriptImporter"}
+# Assemblies of other packages a sample may reference, with the package whose presence its
+# asmdef must test in versionDefines (the code using them sits under that define).
+OPTIONAL_REFERENCES = {"Unity.Netcode.Runtime": "com.unity.netcode.gameobjects"}
 MONO_EXTRA = ("  serializedVersion: 2\n  defaultReferences: []\n  executionOrder: 0\n"
               "  icon: {instanceID: 0}\n")
 
@@ -99,9 +102,14 @@ def check(pkg: Path, write: bool) -> list[str]:
         if not list(folder.glob("*.asmdef")):
             errors.append(f"{folder.relative_to(pkg)}: code folder without an asmdef")
     for name, (path, d) in asmdefs.items():
+        guarded = {v.get("name") for v in d.get("versionDefines", [])}
         for ref in d.get("references", []):
-            if ref not in asmdefs:
-                errors.append(f"{path.name}: reference {ref} is not in the package")
+            if ref in asmdefs:
+                continue
+            if OPTIONAL_REFERENCES.get(ref) in guarded:
+                continue   # another package's assembly, used only under its version define
+            errors.append(f"{path.name}: reference {ref} is not in the package"
+                          + (f" (allowed with a versionDefines entry for {OPTIONAL_REFERENCES[ref]})" if ref in OPTIONAL_REFERENCES else ""))
         rel = path.relative_to(pkg).as_posix()
         if rel.startswith("Editor/") and d.get("includePlatforms") != ["Editor"]:
             errors.append(f"{path.name}: the Editor assembly must include only the Editor platform")

@@ -82,6 +82,18 @@ namespace FipBridge
             get { lock (_lock) return _count == 0 ? null : _ring[_head].Frame.Clone(); }
         }
 
+        /// <summary>Copy the newest frame into `into` (no allocation once into has its arrays);
+        /// false when the buffer is empty or stale at now. For senders (PoseSender).</summary>
+        public bool CopyNewest(FrameMessage into, double nowSeconds)
+        {
+            lock (_lock)
+            {
+                if (_count == 0 || (_stale > 0 && nowSeconds - LastArrivalS > _stale)) return false;
+                into.CopyFrom(_ring[_head].Frame);
+                return true;
+            }
+        }
+
         public void Clear()
         {
             lock (_lock) { _count = 0; }
