@@ -9,7 +9,7 @@
 # (started and stopped here by pid): one next to a Python client recording the same frames,
 # one that the liveness test freezes with SIGSTOP; the stale-frames and connect-error tests
 # start their own (FIP_LIVE_DEMO): frozen, killed and restarted, and one with --token.
-# Checks the release files (unity_package/Tools~/release.py check). Prints the measured
+# Checks the release files (unity_package/Tools~/release.py check) and packs the tarball. Prints the measured
 # allocation, liveness, connect-error and pose-codec lines, then "C# tests: N passed, N
 # failed"; fails if any failed or none ran.
 set -euo pipefail
@@ -45,6 +45,8 @@ python3 "$PKG/Tests~/check_package.py" "$PKG"
 # docs and the CHANGELOG (release.py sets them; its tag step is tested in a scratch clone).
 python3 "$PKG/Tools~/release.py" check
 python3 "$PKG/Tools~/test_release.py"
+# The tarball a user installs with "Add package from tarball" (checked by pack itself).
+python3 "$PKG/Tools~/release.py" pack --out "$OUT/dist"
 
 MCS=(mcs -langversion:7.2 -warnaserror -debug- -target:library)
 NUNIT=/usr/lib/cli/nunit.framework-2.6.3/nunit.framework.dll
