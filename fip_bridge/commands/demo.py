@@ -55,7 +55,7 @@ def _run(args) -> int:
     from ..outputs.protocol import Calibrate
     from ..server.app import run_server
     from ..server.frame_graph import load_stream
-    from .serve import print_endpoints
+    from .serve import listen_errors, print_endpoints
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)  # not a line per connection
     from ..model.runners import step_threads
@@ -66,5 +66,7 @@ def _run(args) -> int:
     print(f"demo: {header.get('source', 'recording')}; calibrating on its {hold:g} s T-pose")
     # the clip opens with the T-pose hold: calibrate on most of it, right away
     cal = Calibrate(0, "tpose", countdown_s=0.25, hold_s=max(0.5, hold - 0.75))
-    asyncio.run(run_server(cfg, stream, args.seconds, on_started=print_endpoints, commands=[cal]))
+    with listen_errors(cfg):
+        asyncio.run(run_server(cfg, stream, args.seconds, on_started=print_endpoints,
+                               commands=[cal]))
     return 0

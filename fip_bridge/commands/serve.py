@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 
 def add_serve_arguments(p) -> None:
     """The flags ``serve`` and ``record run`` share; each overrides the config file."""
@@ -109,9 +111,30 @@ def _sites(p) -> str:
         f"; not mapped: {', '.join(missing)}" if missing else "")
 
 
+@contextmanager
+def listen_errors(cfg):
+    """A server that cannot listen says why in one line (``serve`` and ``demo``): a busy
+    port, a port below 1024, a host that is not this machine's."""
+    import errno
+    import socket
+    try:
+        yield
+    except OSError as e:
+        where = f"{cfg.host}:{cfg.port}"
+        if e.errno == errno.EADDRINUSE:
+            raise SystemExit(f"fip-bridge: error: port {cfg.port} ({where}) is in use, perhaps "
+                             f"by another fip-bridge; stop it or pick another with --port")
+        if e.errno in (errno.EACCES, errno.EPERM):
+            raise SystemExit(f"fip-bridge: error: not allowed to listen on {where}; use a port "
+                             f"above 1023 with --port")
+        if e.errno == errno.EADDRNOTAVAIL or isinstance(e, socket.gaierror):
+            raise SystemExit(f"fip-bridge: error: cannot listen on {cfg.host!r}: not an address "
+                             f"of this machine; use --host 127.0.0.1 or 0.0.0.0")
+        raise SystemExit(f"fip-bridge: error: cannot listen on {where}: {e.strerror or e}")
+
+
 def _run(args) -> int:
     import asyncio
-    import errno
     import logging
     from ..outputs.protocol import Calibrate
     from ..server.app import run_server
@@ -127,21 +150,9 @@ def _run(args) -> int:
         print_endpoints(server)
         if args.assign is not None:
             server.start_assignment(args.assign, args.config)
-    try:
+    with listen_errors(cfg):
         asyncio.run(run_server(cfg, stream, args.seconds, getattr(args, "record", None),
                                on_started=started, commands=cmds))
-    except OSError as e:
-        where = f"{cfg.host}:{cfg.port}"
-        if e.errno == errno.EADDRINUSE:
-            raise SystemExit(f"fip-bridge: error: port {cfg.port} ({where}) is in use, perhaps "
-                             f"by another fip-bridge; stop it or pick another with --port")
-        if e.errno in (errno.EACCES, errno.EPERM):
-            raise SystemExit(f"fip-bridge: error: not allowed to listen on {where}; use a port "
-                             f"above 1023 with --port")
-        if e.errno == errno.EADDRNOTAVAIL or isinstance(e, __import__("socket").gaierror):
-            raise SystemExit(f"fip-bridge: error: cannot listen on {cfg.host!r}: not an address "
-                             f"of this machine; use --host 127.0.0.1 or 0.0.0.0")
-        raise SystemExit(f"fip-bridge: error: cannot listen on {where}: {e.strerror or e}")
     return 0
 
 
