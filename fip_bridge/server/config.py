@@ -246,6 +246,11 @@ def load_config(path: str | Path | None) -> ServerConfig:
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: {e}") from None
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} not found (examples/performers.toml shows "
+                          f"every option)") from None
+    except OSError as e:   # a folder, no permission
+        raise ConfigError(f"cannot read config file {path}: {e.strerror or e}") from None
     try:
         return from_dict(data)
     except TypeError as e:   # a wrong key in a dataclass constructor
