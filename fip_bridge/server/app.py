@@ -28,6 +28,7 @@ from websockets.asyncio.server import serve
 
 from ..outputs import protocol as proto
 from ..outputs.frame_codec import FrameEncoder, finish
+from ..outputs.pose import CALIBRATING, NOT_CALIBRATED
 from .calibration_files import CalibrationFiles
 from .clients import (SERVER_COMMAND_BURST, SERVER_COMMAND_RATE, STALL_S, Budget, Client,
                       RateLog, route_pythonosc_logs)
@@ -83,6 +84,7 @@ class Server(InputsOutputs, WebSocketEndpoint):
         self._ratelog = RateLog()
         self._commands = Budget(SERVER_COMMAND_RATE, SERVER_COMMAND_BURST)
         self._bad_seen: dict[str, int] = {}
+        self._uncalibrated_said: set[int] = set()   # performers told "not calibrated" once
         self.port: int | None = None
         self.on_frame_sent = None     # bench hook: called on the loop after a frame is written
 
@@ -182,6 +184,7 @@ class Server(InputsOutputs, WebSocketEndpoint):
             self.recorder.tick(now)
         poses = self.engine.step(now, 0.0 if arrived is None else now - arrived)
         self._events()
+        self._say_uncalibrated(poses)
         sent = self._send_frames(poses, now)
         done = self.clock()
         self.stats["steps"] += 1
@@ -197,6 +200,21 @@ class Server(InputsOutputs, WebSocketEndpoint):
                 if int(d.get("performer", 0)) == pose.performer:
                     self._submit(d, out, pose, done)
         self._kick.set()  # the driver re-reads the next deadline
+
+    def _say_uncalibrated(self, poses) -> None:
+        """Once per performer, in the terminal: its frames stream flagged "not calibrated"
+        (no saved calibration, none running), and how to calibrate."""
+        for pose in poses:
+            pid = pose.performer
+            if (pose.flags & (NOT_CALIBRATED | CALIBRATING)) != NOT_CALIBRATED \
+                    or pid in self._uncalibrated_said:
+                continue
+            self._uncalibrated_said.add(pid)
+            log.warning("performer %d: not calibrated: its frames are flagged so and the pose is "
+                        "not aligned to the body. Calibrate: stand in a T-pose and press "
+                        "Calibrate in the viewer (http://%s:%s/), send {\"type\": \"calibrate\", "
+                        "\"performer\": %d} on the WebSocket, or restart with --calibrate",
+                        pid, self.cfg.host, self.port, pid)
 
     def _frame_written(self) -> None:
         if self._send_open:  # the frame's first message on a socket: the profile's "send"
