@@ -73,3 +73,23 @@ def test_a_running_calibration_is_not_called_uncalibrated(tmp_path):
     r = _served(tmp_path, "--calibrate")   # counting down, then holding: the frames say so
     assert "not calibrated" not in r.stderr, r.stderr
     assert "calibration: get into the T-pose" in r.stderr
+
+
+def test_every_optional_import_the_tests_skip_without_is_in_the_test_extra():
+    """CI installs ``.[test]``; a package a test skips without must be in it, or CI never
+    runs that test."""
+    import re
+    import tomllib
+    from importlib.metadata import packages_distributions
+    extra = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"]["test"]
+    wanted = {re.split(r"[<>=!~ \[]", r, maxsplit=1)[0].lower() for r in extra}
+    dists = packages_distributions()
+    skipped = set()
+    for f in (ROOT / "tests").glob("*.py"):
+        skipped |= set(re.findall(r"importorskip\(\"([\w.]+)\"", f.read_text()))
+    assert {"scipy.sparse", "anny", "onnxruntime"} <= skipped, skipped
+    for mod in sorted(skipped):
+        top = mod.split(".")[0]
+        names = {d.lower() for d in dists.get(top, [top])}
+        assert names & wanted, f"tests skip without {mod} ({names}); not in the test extra"
