@@ -22,7 +22,6 @@ from fip_bridge.server.config import ServerConfig
 from fip_bridge.server.offline import offline_engine, run_offline
 from live_fixtures import Socat, needs_socat, until
 
-torch.set_num_threads(1)
 SITES = ("left_forearm", "right_forearm", "left_shank", "right_shank", "head", "pelvis")
 
 

@@ -22,7 +22,6 @@ from fip_bridge.motion.retarget import canonical_tpose
 from fip_bridge.train.dip import DIP_SENSORS, load_dip, read_dip
 from fip_bridge.train.evaluate import source_sequences
 
-torch.set_num_threads(1)
 TEMPLATE = (canonical_tpose() + torch.tensor([0.0, -0.25, 0.01], dtype=torch.float64)).numpy()
 
 

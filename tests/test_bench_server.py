@@ -11,11 +11,9 @@ import subprocess
 import sys
 
 from fip_bridge.server.profile import STAGES
-from server_fixtures import make_checkpoint
 
 
-def test_bench_server_reports_stages_and_survives_a_stalled_client(tmp_path):
-    ckpt = make_checkpoint(tmp_path / "random.pt")
+def test_bench_server_reports_stages_and_survives_a_stalled_client(ckpt):
     r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", "bench", "server", "--json",
                         "--checkpoint", str(ckpt), "--runner", "fast", "--performers", "2",
                         "--max-performers", "0", "--seconds", "2", "--stalled-client",

@@ -21,7 +21,6 @@ from fip_bridge.train.shards import ShardWriter
 
 from motion_fixtures import smpl_joint_map, smpl_motion, write_smpl_bvh
 
-torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")

@@ -19,15 +19,10 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from fip_bridge.outputs import protocol as proto
 from fip_bridge.sensors.wire import fipudp
 from fip_bridge.server import clients as C
-from server_fixtures import SITES, Server, WsClient, config, load_stream, make_checkpoint, motion, until
+from server_fixtures import SITES, Server, WsClient, config, load_stream, motion, until
 
 HANDSHAKE = (b"GET /ws HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
              b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
-
-
-@pytest.fixture(scope="module")
-def ckpt(tmp_path_factory):
-    return make_checkpoint(tmp_path_factory.mktemp("model") / "random.pt")
 
 
 async def _send(addr, frames: int):

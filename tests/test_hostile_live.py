@@ -21,7 +21,7 @@ from websockets.exceptions import InvalidStatus
 
 from fip_bridge.sensors.wire import fipudp, osc
 from live_fixtures import interrupt
-from server_fixtures import SITES, make_checkpoint, motion
+from server_fixtures import SITES, motion
 
 HOSTILE = b"#bundle\0" + bytes(8) + struct.pack(">i", -4)
 # python-osc logs "Could not identify content type" on the root logger for each of these
@@ -33,11 +33,6 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-@pytest.fixture(scope="module")
-def ckpt(tmp_path_factory):
-    return make_checkpoint(tmp_path_factory.mktemp("model") / "random.pt")
 
 
 def start_server(tmp_path, ckpt, toml: str):

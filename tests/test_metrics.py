@@ -12,7 +12,6 @@ from fip_bridge.body import rotations as R
 from fip_bridge.body.joints import JOINT_INDEX, PARENTS, REGRESSED_JOINTS
 from fip_bridge.train.metrics import Accumulator, frame_errors, jitter, root_fk
 
-torch.set_num_threads(1)
 T = 5
 ELBOW, WRIST, HAND = JOINT_INDEX["L_elbow"], JOINT_INDEX["L_wrist"], JOINT_INDEX["L_hand"]
 

@@ -19,7 +19,6 @@ ort = pytest.importorskip("onnxruntime")
 from fip_bridge.model.fast import FastFIPStream  # noqa: E402
 from fip_bridge.model.onnx_export import INPUTS, OUTPUTS, export, graph_inputs, parity  # noqa: E402
 
-torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")

@@ -25,14 +25,8 @@ from fip_bridge.sensors.sample import SensorSample
 from fip_bridge.server import recording as rec
 from fip_bridge.server.demo_clip import DEMO_PATH
 from fip_bridge.server.replay import ReplayParser
-from server_fixtures import Server, WsClient, config, load_stream, make_checkpoint, offline_poses, until
+from server_fixtures import Server, WsClient, config, load_stream, offline_poses, until
 
-torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def ckpt(tmp_path_factory):
-    return make_checkpoint(tmp_path_factory.mktemp("model") / "random.pt")
 
 
 def test_samples_commands_and_ticks_round_trip_bit_for_bit(tmp_path):

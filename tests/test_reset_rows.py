@@ -12,7 +12,6 @@ from fip_bridge.model.bench import random_inputs
 from fip_bridge.model.fast import FastFIPStream, onnxruntime_available
 from fip_bridge.model.transpose import TransPose
 
-torch.set_num_threads(1)
 
 
 def _fip():

@@ -14,7 +14,6 @@ from fip_bridge.sensors.wire import fipudp, osc, serial_frame, serial_line, slim
 from fip_bridge.sensors.wire.conventions import (MAX_ACC, STANDARD_GRAVITY, WORLD_FRAMES,
                                                  Conventions, Converter, world_basis)
 
-torch.set_num_threads(1)
 C = math.sqrt(0.5)
 HEX = {  # the examples in protocol/inputs.md
     "frame": "a5 5a 01 23 02 d2 04 00 00 05 00 40 00 00 00 00 00 00 00 00 00 00 80 00 00 41 2d "

@@ -16,15 +16,9 @@ from fip_bridge.sensors.wire import fipudp, osc, serial_line, slimevr
 from fip_bridge.server.demo_clip import DEMO_PATH
 from fip_bridge.server.recording import iter_records, record_samples
 from server_fixtures import (SITES, Server, Socat, WsClient, assert_frames_equal, config,
-                             load_stream, make_checkpoint, motion, needs_socat, offline_poses,
-                             until)
+                             load_stream, motion, needs_socat, offline_poses, until)
 
 N = 50  # frames sent per session (~0.8 s at 60 Hz)
-
-
-@pytest.fixture(scope="module")
-def ckpt(tmp_path_factory):
-    return make_checkpoint(tmp_path_factory.mktemp("model") / "random.pt")
 
 
 async def session(tmp_path, ckpt, inp: dict, send, expect_samples: int, runner: str = "fast",

@@ -23,7 +23,6 @@ from fip_bridge.server.events import Calibrated, CalibrationProgress
 from fip_bridge.server.recording import iter_records, record_samples
 from server_fixtures import SITES, motion
 
-torch.set_num_threads(1)
 
 
 def model():

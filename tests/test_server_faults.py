@@ -27,11 +27,6 @@ from server_fixtures import (SITES, Server, Socat, WsClient, config, load_stream
                              motion, needs_socat, until)
 
 
-@pytest.fixture(scope="module")
-def ckpt(tmp_path_factory):
-    return make_checkpoint(tmp_path_factory.mktemp("model") / "random.pt")
-
-
 def check_wire(frames: list[dict]) -> None:
     q = np.asarray([f["rotations"] for f in frames], np.float64).reshape(-1, 24, 4)
     assert np.isfinite(q).all() and np.abs(np.linalg.norm(q, axis=-1) - 1).max() < 1e-5

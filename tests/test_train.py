@@ -139,7 +139,6 @@ def test_init_starts_from_a_checkpoint(dataset, tmp_path):
 
 def test_a_model_overfits_a_short_clip(dataset):
     torch.manual_seed(0)
-    torch.set_num_threads(1)
     data = WindowData(dataset, "train")
     batch = data.sample(2, 30, torch.Generator().manual_seed(1))
     model = FIP(dropout=0.0)

@@ -11,7 +11,6 @@ from fip_bridge.model import ARCHITECTURES, load_checkpoint, make_stream, save_c
 from fip_bridge.model.bench import random_inputs
 from fip_bridge.model.transpose import TransPose, imu_vector
 
-torch.set_num_threads(1)
 
 
 def roots(b: int, t: int, seed: int = 0) -> torch.Tensor:

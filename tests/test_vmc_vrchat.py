@@ -20,7 +20,6 @@ from fip_bridge.outputs import pose as fl
 from fip_bridge.outputs import vmc, vrchat
 from fip_bridge.outputs.vectors import sample_performers, sample_pose
 
-torch.set_num_threads(1)
 
 
 async def _collect(send, expected: int):
