@@ -17,7 +17,7 @@ cd "$(dirname "$0")/.."
 PKG=unity_package
 
 need=()
-for p in mono-mcs nunit-console libnunit-cil-dev socat; do
+for p in mono-mcs nunit-console libnunit-cil-dev socat libmono-profiler mono-utils; do
     dpkg -s "$p" >/dev/null 2>&1 || need+=("$p")
 done
 if [ ${#need[@]} -gt 0 ]; then
@@ -28,10 +28,10 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 
 OUT=$(mktemp -d "${TMPDIR:-/tmp}/fip-unity.XXXXXX")
-SERVER_PID=""; REC_PID=""; STOP_PID=""
+SERVER_PID=""; REC_PID=""; STOP_PID=""; ALLOC_PID=""
 cleanup() {
     [ -n "$STOP_PID" ] && kill -CONT "$STOP_PID" 2>/dev/null || true   # in case a test left it frozen
-    for pid in $REC_PID $SERVER_PID $STOP_PID; do
+    for pid in $ALLOC_PID $REC_PID $SERVER_PID $STOP_PID; do
         kill "$pid" 2>/dev/null || true
         wait "$pid" 2>/dev/null || true
     done
@@ -69,6 +69,7 @@ done
     -r:"$OUT/FipBridge.Unity.dll" -r:"$OUT/Unity.Netcode.Runtime.dll" $(src "$PKG/Samples~/NetworkPose")
 "${MCS[@]}" -out:"$OUT/FipBridge.Tests.dll" -r:"$OUT/FipBridge.Core.dll" -r:"$NUNIT" \
     $(src "$PKG/Tests~/Core" "$PKG/Tests~/Live")
+"${MCS[@]}" -target:exe -out:"$OUT/WholeProcess.exe" -r:"$OUT/FipBridge.Core.dll" $(src "$PKG/Tests~/Alloc")
 "${MCS[@]}" -out:"$OUT/FipBridge.UnityTests.dll" -r:"$OUT/FipBridge.Core.dll" -r:"$OUT/FipBridge.Unity.dll" \
     -r:"$OUT/UnityEngine.dll" -r:"$NUNIT" $(src "$PKG/Tests~/Unity")
 
@@ -108,6 +109,11 @@ save_checkpoint(sys.argv[1], FIP().eval(), {'note': 'random weights, for the C# 
             >"$OUT/recorder.log" 2>&1 &
         REC_PID=$!
         export FIP_LIVE_URL="ws://127.0.0.1:$PORT/ws" FIP_LIVE_RECORD="$OUT/python-frames.jsonl"
+        # Garbage per frame of the whole process (every thread), by mono's log profiler: 30 s
+        # after 5 s of warm-up, alongside the tests (allocation counts do not mind the load).
+        (cd "$OUT" && exec mono --profile=log:alloc,output="$OUT/alloc.mlpd" WholeProcess.exe "$FIP_LIVE_URL" 30 5) \
+            >"$OUT/alloc.log" 2>&1 &
+        ALLOC_PID=$!
     else
         LIVE_ERROR="fip-bridge demo did not start: $(tail -3 "$OUT/server.log" | tr '\n' ' ')"
     fi
@@ -122,6 +128,18 @@ fi
 
 (cd "$OUT" && nunit-console -nologo -noshadow FipBridge.Tests.dll FipBridge.UnityTests.dll -xml=TestResult.xml >nunit.log 2>&1) || true
 [ -f "$OUT/TestResult.xml" ] || { tail -40 "$OUT/nunit.log" >&2; echo "C# tests: 0 passed, 1 failed"; exit 1; }
+if [ -n "$ALLOC_PID" ]; then
+    if wait "$ALLOC_PID" && read -r W T N < <(awk '/^window/ {print $2, $3, $5}' "$OUT/alloc.log") && [ "${N:-0}" -gt 0 ]; then
+        BYTES=$(mprof-report --time="$W-$T" --reports=alloc "$OUT/alloc.mlpd" 2>/dev/null | awk '$1 ~ /^[0-9]+$/ {s += $1} END {print s + 0}')
+        PER=$(python3 -c "import sys; print(f'{int(sys.argv[1]) / int(sys.argv[2]):.1f}')" "$BYTES" "$N")
+        echo "alloc: whole process, every thread (mono --profile=log:alloc), FipClient on the live server for 30 s: $PER B per frame ($BYTES B over $N frames)"
+        python3 -c "import sys; sys.exit(0 if float(sys.argv[1]) <= 64 else 1)" "$PER" \
+            || LIVE_ERROR="${LIVE_ERROR}whole-process allocation $PER B per frame is over 64. "
+    else
+        LIVE_ERROR="${LIVE_ERROR}the whole-process allocation run failed: $(tail -3 "$OUT/alloc.log" | tr '\n' ' ')"
+    fi
+    ALLOC_PID=""
+fi
 # The measurements the tests print (bytes per frame, liveness timings, missing-bone errors,
 # the connect error messages, the pose codec's sizes and errors).
 grep -hE '^\.*(alloc|liveness|missing bones|missing Chest|connect error|pose codec)[^:]*:' "$OUT/nunit.log" | sed -E 's/^\.+//' || true

@@ -1,13 +1,14 @@
-// The thin transport: System.Net.WebSockets.ClientWebSocket on a background thread, with
-// reconnect and exponential backoff (servers restart; the avatar should resume by itself).
-// It only moves whole binary messages; decoding and state live in FipSession.
+// The thin transport: RawWebSocket (RFC 6455 on a plain Socket) read by a dedicated thread
+// into reused buffers, with reconnect and exponential backoff (servers restart; the avatar
+// should resume by itself). It only moves whole binary messages; decoding and state live in
+// FipSession. No per-frame garbage on any thread: the receive thread blocks in Socket.Receive,
+// the watchdog thread sleeps; no tasks, timers or cancellation registrations per message.
 // Liveness: TCP can take minutes to notice a dead peer (Wi-Fi drop, a suspended headset, a
-// frozen server), so a watchdog aborts the connection when nothing has arrived for
+// frozen server), so the watchdog aborts the connection when nothing has arrived for
 // LivenessTimeoutSeconds (the server answers the heartbeat's pings, so even an idle server
-// talks), and a connect attempt that hangs is given up after ConnectTimeoutSeconds. A failed
-// connect is explained by HandshakeProbe (token, path, refused, unreachable) in LastError.
+// talks), and a connect that hangs is given up after ConnectTimeoutSeconds. A failed connect
+// says why in LastError / LastFailure (token, path, refused, unreachable: HandshakeProbe).
 using System;
-using System.Net.WebSockets;
 using System.Threading;
 using System.Threading.Tasks;
 
@@ -33,7 +34,7 @@ namespace FipBridge
         }
     }
 
-    public class FipWebSocketClient : IDisposable
+    public partial class FipWebSocketClient : IDisposable
     {
         public readonly Uri Uri;
         public readonly int MaxMessageBytes;
@@ -46,25 +47,25 @@ namespace FipBridge
         /// <summary>While connected, Heartbeat is raised this often (FipClient sends a ping).</summary>
         public double HeartbeatSeconds = 1.0;
 
-        /// <summary>Raised on the background thread with each whole binary message; the array
+        /// <summary>Raised on the receive thread with each whole binary message; the array
         /// is reused after the handler returns, so copy what you keep.</summary>
         public event Action<byte[], int> MessageReceived;
-        /// <summary>Raised on the background thread after each (re)connect.</summary>
+        /// <summary>Raised on the receive thread after each (re)connect.</summary>
         public event Action Connected;
-        /// <summary>Raised on a background thread every HeartbeatSeconds while connected.</summary>
+        /// <summary>Raised on the watchdog thread every HeartbeatSeconds while connected.</summary>
         public event Action Heartbeat;
         /// <summary>Raised (on whichever thread changed it) with the new state and the reason
         /// (LastError, or "" when connected).</summary>
         public event Action<ConnectionState, string> StateChanged;
 
         volatile ConnectionState _state = ConnectionState.Stopped;
-        volatile ClientWebSocket _ws;
+        volatile RawWebSocket _ws;
         volatile string _lastError = "";
         volatile ConnectFailure _lastFailure = ConnectFailure.None;
-        readonly SemaphoreSlim _sendLock = new SemaphoreSlim(1, 1);
+        volatile bool _stopping;
         readonly Random _random = new Random();
-        CancellationTokenSource _cts;
-        Thread _thread;
+        readonly AutoResetEvent _wake = new AutoResetEvent(false);   // Stop ends a backoff wait early
+        Thread _thread, _watchdog;
         long _connects, _oversized, _textMessages, _livenessTimeouts;
         long _lastMessageTicks = System.Diagnostics.Stopwatch.GetTimestamp();
 
@@ -76,62 +77,9 @@ namespace FipBridge
             MaxMessageBytes = Math.Max(1024, maxMessageBytes);
         }
 
-        /// <summary>Check a server URL without throwing: ws:// or wss://, a host, a port in
-        /// 1..65535. error is a one-line reason (with an example of a good URL) or null.</summary>
-        public static bool TryParseUrl(string url, out Uri uri, out string error)
-        {
-            uri = null;
-            error = null;
-            const string example = " (expected something like ws://192.168.1.20:8765/ws)";
-            if (string.IsNullOrEmpty(url) || url.Trim().Length == 0) { error = "the server URL is empty" + example; return false; }
-            url = url.Trim();
-            if (!url.StartsWith("ws://", StringComparison.OrdinalIgnoreCase) && !url.StartsWith("wss://", StringComparison.OrdinalIgnoreCase))
-            {
-                error = "'" + url + "' must start with ws:// or wss://" + example;
-                return false;
-            }
-            // Uri accepts ports above 65535 on some runtimes and throws on others: check first.
-            int hostStart = url.IndexOf("//", StringComparison.Ordinal) + 2;
-            int hostEnd = url.IndexOfAny(new[] { '/', '?', '#' }, hostStart);
-            string authority = hostEnd < 0 ? url.Substring(hostStart) : url.Substring(hostStart, hostEnd - hostStart);
-            int colon = authority.LastIndexOf(':');
-            if (colon >= 0 && authority.IndexOf(']') < colon)
-            {
-                string port = authority.Substring(colon + 1);
-                int p;
-                if (!int.TryParse(port, System.Globalization.NumberStyles.None, System.Globalization.CultureInfo.InvariantCulture, out p) || p < 1 || p > 65535)
-                {
-                    error = "'" + url + "': port '" + port + "' is not a number from 1 to 65535" + example;
-                    return false;
-                }
-            }
-            Uri parsed;
-            if (!Uri.TryCreate(url, UriKind.Absolute, out parsed) || string.IsNullOrEmpty(parsed.Host))
-            {
-                error = "'" + url + "' is not a valid URL" + example;
-                return false;
-            }
-            uri = parsed;
-            return true;
-        }
-
-        /// <summary>ws://host:port/ws plus ?token=... (escaped) when a token is given.</summary>
-        /// <exception cref="ArgumentException">a bad URL (never UriFormatException)</exception>
-        public static Uri WithToken(string url, string token)
-        {
-            Uri uri;
-            string error;
-            if (!TryParseUrl(url, out uri, out error)) throw new ArgumentException(error);
-            if (string.IsNullOrEmpty(token)) return uri;
-            var b = new UriBuilder(uri);
-            string q = b.Query.TrimStart('?');
-            b.Query = (q.Length > 0 ? q + "&" : "") + "token=" + Uri.EscapeDataString(token);
-            return b.Uri;
-        }
-
         public ConnectionState State { get { return _state; } }
         public string LastError { get { return _lastError; } }
-        /// <summary>Why the last connect failed (HandshakeProbe); None once connected.</summary>
+        /// <summary>Why the last connect failed; None once connected.</summary>
         public ConnectFailure LastFailure { get { return _lastFailure; } }
         /// <summary>Connections dropped because the server went silent.</summary>
         public long LivenessTimeouts { get { return Interlocked.Read(ref _livenessTimeouts); } }
@@ -140,9 +88,13 @@ namespace FipBridge
         {
             get { return (System.Diagnostics.Stopwatch.GetTimestamp() - Interlocked.Read(ref _lastMessageTicks)) / (double)System.Diagnostics.Stopwatch.Frequency; }
         }
+        public long Connects { get { return Interlocked.Read(ref _connects); } }
+        /// <summary>Messages over MaxMessageBytes: the connection was closed with 1009 and re-opened.</summary>
+        public long OversizedMessages { get { return Interlocked.Read(ref _oversized); } }
+        public long TextMessagesIgnored { get { return Interlocked.Read(ref _textMessages); } }
 
-        // Each Start begins a generation; a thread left over from an earlier one (Stop gave up
-        // waiting for it, as Pause does after 0.5 s) must not overwrite the new one's state or socket.
+        // Each Start begins a generation; threads left over from an earlier one (Stop gave up
+        // waiting for them, as Pause does after 0.5 s) must not overwrite the new one's state or socket.
         int _generation;
         readonly object _stateLock = new object();
 
@@ -166,145 +118,155 @@ namespace FipBridge
         }
 
         void Touch() { Interlocked.Exchange(ref _lastMessageTicks, System.Diagnostics.Stopwatch.GetTimestamp()); }
-        public long Connects { get { return Interlocked.Read(ref _connects); } }
-        /// <summary>Messages over MaxMessageBytes: the connection was closed with 1009 and re-opened.</summary>
-        public long OversizedMessages { get { return Interlocked.Read(ref _oversized); } }
-        public long TextMessagesIgnored { get { return Interlocked.Read(ref _textMessages); } }
 
         public void Start()
         {
             if (_thread != null) return;
-            _cts = new CancellationTokenSource();
-            CancellationToken ct = _cts.Token;
+            _stopping = false;
             int gen = Interlocked.Increment(ref _generation);
             SetState(ConnectionState.Connecting, gen);   // at once, so State never reads Stopped after Start
-            _thread = new Thread(() => Run(ct, gen)) { IsBackground = true, Name = "fip-bridge websocket" };
+            _thread = new Thread(() => Run(gen)) { IsBackground = true, Name = "fip-bridge websocket" };
+            _watchdog = new Thread(() => Watchdog(gen)) { IsBackground = true, Name = "fip-bridge watchdog" };
             _thread.Start();
+            _watchdog.Start();
         }
 
-        /// <summary>Close the connection and wait (up to timeoutMs) for the thread to end.</summary>
+        /// <summary>Close the connection (a close frame, then the socket) and wait up to
+        /// timeoutMs for the threads to end.</summary>
         public void Stop(int timeoutMs = 2000)
         {
             if (_thread == null) return;
-            ClientWebSocket ws = _ws;
-            if (ws != null && ws.State == WebSocketState.Open)
+            _stopping = true;
+            RawWebSocket ws = _ws;
+            if (ws != null)
             {
-                try
-                {
-                    // On the pool, so no caller's synchronisation context (Unity's main
-                    // thread) is captured while we block on it.
-                    Task.Run(() => ws.CloseOutputAsync(WebSocketCloseStatus.NormalClosure, "bye", CancellationToken.None)).Wait(500);
-                }
-                catch (Exception) { }   // closing a dying socket: nothing left to do
+                ws.SendClose(1000, "bye");
+                ws.Abort();   // the receive thread's blocked read ends now
             }
-            _cts.Cancel();
+            _wake.Set();
+            var clock = System.Diagnostics.Stopwatch.StartNew();
             _thread.Join(timeoutMs);
-            _thread = null;
+            _watchdog.Join(Math.Max(0, timeoutMs - (int)clock.ElapsedMilliseconds));
+            _thread = _watchdog = null;
             lock (_stateLock)
             {
-                Interlocked.Increment(ref _generation);   // whatever the old thread still does is stale
+                Interlocked.Increment(ref _generation);   // whatever the old threads still do is stale
                 SetState(ConnectionState.Stopped);
             }
         }
 
         public void Dispose() { Stop(); }
 
-        void Run(CancellationToken ct, int gen)
-        {
-            try { RunAsync(ct, gen).Wait(); }
-            catch (AggregateException) { }   // cancelled while waiting: we are stopping
-            SetState(ConnectionState.Stopped, gen);
-        }
-
-        async Task RunAsync(CancellationToken ct, int gen)
+        void Run(int gen)
         {
             int attempt = 0;
-            var buffer = new byte[MaxMessageBytes];
-            while (!ct.IsCancellationRequested)
+            while (!_stopping && Current(gen))
             {
                 SetState(ConnectionState.Connecting, gen);
-                using (var ws = new ClientWebSocket())
-                using (var link = CancellationTokenSource.CreateLinkedTokenSource(ct))
+                RawWebSocket ws = null;
+                bool opened = false;
+                try
                 {
-                    bool timedOut = false, dead = false, opened = false;
-                    try
+                    ws = RawWebSocket.Connect(Uri, ConnectTimeoutSeconds, MaxMessageBytes);
+                    lock (_stateLock)
                     {
-                        // Raced against a delay: mono's ConnectAsync ignores cancellation
-                        // once the handshake is under way.
-                        Task connect = ws.ConnectAsync(Uri, link.Token);
-                        if (ConnectTimeoutSeconds > 0)
-                        {
-                            Task first = await Task.WhenAny(connect, Task.Delay(TimeSpan.FromSeconds(ConnectTimeoutSeconds), ct)).ConfigureAwait(false);
-                            if (first != connect)
-                            {
-                                timedOut = !ct.IsCancellationRequested;
-                                link.Cancel();
-                                try { ws.Abort(); } catch (Exception) { }
-                                Observe(connect);
-                                throw new TimeoutException("connect timed out");
-                            }
-                        }
-                        await connect.ConfigureAwait(false);
-                        lock (_stateLock) { if (Current(gen)) _ws = ws; }
-                        attempt = 0;
-                        opened = true;
-                        Touch();
-                        Interlocked.Increment(ref _connects);
-                        _lastError = "";
-                        _lastFailure = ConnectFailure.None;
-                        SetState(ConnectionState.Connected, gen);
-                        var connected = Connected;
-                        if (connected != null) connected();
-                        Task watchdog = Watchdog(ws, link, () => dead = true);
-                        try { await ReceiveLoop(ws, buffer, link.Token).ConfigureAwait(false); }
-                        finally { link.Cancel(); await watchdog.ConfigureAwait(false); }
+                        if (!Current(gen) || _stopping) { ws.Dispose(); break; }
+                        _ws = ws;
                     }
-                    catch (Exception e)
-                    {
-                        if (ct.IsCancellationRequested) break;
-                        string why = timedOut ? "connect timed out after " + ConnectTimeoutSeconds + " s (is the server running and reachable?)" : Describe(e);
-                        if (!opened) why = Diagnosed(why);   // the runtime's words rarely say which of URL, token, server
-                        if (!dead) _lastError = why;
-                    }
-                    finally
-                    {
-                        lock (_stateLock) { if (_ws == ws) _ws = null; }
-                    }
+                    opened = true;
+                    attempt = 0;
+                    Touch();
+                    Interlocked.Increment(ref _connects);
+                    _lastError = "";
+                    _lastFailure = ConnectFailure.None;
+                    SetState(ConnectionState.Connected, gen);
+                    var connected = Connected;
+                    if (connected != null) connected();
+                    ReceiveLoop(ws);
                 }
-                if (ct.IsCancellationRequested) break;
+                catch (ConnectException e)
+                {
+                    _lastFailure = e.Diagnosis.Failure;
+                    _lastError = e.Diagnosis.Message;
+                }
+                catch (Exception e)
+                {
+                    // A dropped link (reset, end of stream, aborted by the watchdog, which set
+                    // LastError first) or, before connecting, something the handshake did not explain.
+                    if (_stopping) break;
+                    if (!opened) _lastError = Diagnosed(Describe(e));
+                    else if (ws == null || !_dead) _lastError = Describe(e);
+                }
+                finally
+                {
+                    lock (_stateLock) { if (_ws == ws) _ws = null; }
+                    if (ws != null) ws.Dispose();
+                    _dead = false;
+                }
+                if (_stopping || !Current(gen)) break;
                 SetState(ConnectionState.WaitingToReconnect, gen);
                 double delay;
                 lock (_random) delay = Backoff.Delay(attempt++, _random.NextDouble());
-                await Task.Delay(TimeSpan.FromSeconds(delay), ct).ConfigureAwait(false);
+                _wake.WaitOne(TimeSpan.FromSeconds(delay));
+            }
+            SetState(ConnectionState.Stopped, gen);
+        }
+
+        volatile bool _dead;   // the watchdog aborted this connection (LastError says so)
+
+        void ReceiveLoop(RawWebSocket ws)
+        {
+            while (true)
+            {
+                ReceiveResult r = ws.Receive();
+                Touch();
+                switch (r)
+                {
+                    case ReceiveResult.Binary:
+                        var handler = MessageReceived;
+                        if (handler != null) handler(ws.Message, ws.MessageLength);
+                        break;
+                    case ReceiveResult.Text:
+                        Interlocked.Increment(ref _textMessages);
+                        break;
+                    case ReceiveResult.Closed:
+                        _lastError = "server closed: " + ws.CloseStatus + (ws.CloseReason.Length > 0 ? " " + ws.CloseReason : "");
+                        return;
+                    case ReceiveResult.TooBig:
+                        Interlocked.Increment(ref _oversized);
+                        _lastError = "message larger than " + MaxMessageBytes + " bytes";
+                        ws.SendClose(1009, "too large");
+                        return;
+                }
             }
         }
 
-        /// <summary>Raise Heartbeat every HeartbeatSeconds; abort the socket when nothing has
-        /// arrived for LivenessTimeoutSeconds. Ends when `link` is cancelled.</summary>
-        async Task Watchdog(ClientWebSocket ws, CancellationTokenSource link, Action markDead)
+        /// <summary>Every 0.25 s: raise Heartbeat every HeartbeatSeconds while connected, and
+        /// abort the socket when nothing has arrived for LivenessTimeoutSeconds.</summary>
+        void Watchdog(int gen)
         {
-            double nextBeat = 0, elapsed = 0;
-            const double step = 0.25;   // a Task.Delay per tick: 4 small allocations a second, off the frame path
-            while (!link.IsCancellationRequested)
+            double sinceBeat = double.MaxValue;
+            const int stepMs = 250;
+            while (!_stopping && Current(gen))
             {
-                try { await Task.Delay(TimeSpan.FromSeconds(step), link.Token).ConfigureAwait(false); }
-                catch (OperationCanceledException) { return; }
-                elapsed += step;
+                Thread.Sleep(stepMs);
+                RawWebSocket ws = _ws;
+                if (ws == null || _state != ConnectionState.Connected) { sinceBeat = double.MaxValue; continue; }
                 double timeout = LivenessTimeoutSeconds;
                 double silent = SecondsSinceLastMessage;
-                if (timeout > 0 && silent > timeout)
+                if (timeout > 0 && silent > timeout && !_dead)
                 {
                     Interlocked.Increment(ref _livenessTimeouts);
                     _lastError = string.Format(System.Globalization.CultureInfo.InvariantCulture,
                         "no message from the server for {0:F1} s: connection presumed dead, reconnecting", silent);
-                    markDead();
-                    link.Cancel();   // ends the pending receive...
-                    try { ws.Abort(); } catch (Exception) { }   // ...and the socket
-                    return;
+                    _dead = true;
+                    ws.Abort();   // the receive thread's read throws; it reconnects
+                    continue;
                 }
-                if (HeartbeatSeconds > 0 && elapsed >= nextBeat)
+                sinceBeat += stepMs / 1000.0;
+                if (HeartbeatSeconds > 0 && sinceBeat >= HeartbeatSeconds)
                 {
-                    nextBeat = elapsed + HeartbeatSeconds;
+                    sinceBeat = 0;
                     var beat = Heartbeat;
                     if (beat != null)
                     {
@@ -315,8 +277,8 @@ namespace FipBridge
             }
         }
 
-        /// <summary>A failed connect, explained by HandshakeProbe (runtimeWords when it found
-        /// nothing wrong: a failure that has passed, or one it cannot see).</summary>
+        /// <summary>A failed connect that was not a ConnectException, explained by
+        /// HandshakeProbe (runtimeWords when it found nothing wrong).</summary>
         string Diagnosed(string runtimeWords)
         {
             ConnectDiagnosis d = HandshakeProbe.Diagnose(Uri, Math.Min(3.0, Math.Max(0.5, ConnectTimeoutSeconds)));
@@ -324,60 +286,22 @@ namespace FipBridge
             return d.Message ?? runtimeWords;
         }
 
-        /// <summary>Mark an abandoned task's eventual exception as seen.</summary>
-        static void Observe(Task t)
-        {
-            t.ContinueWith(x => { var unused = x.Exception; }, TaskContinuationOptions.OnlyOnFaulted);
-        }
-
         static string Describe(Exception e)
         {
-            while (e.InnerException != null && (e is AggregateException || e is WebSocketException)) e = e.InnerException;
+            while (e.InnerException != null && (e is AggregateException || e is System.IO.IOException)) e = e.InnerException;
             return e.GetType().Name + ": " + e.Message;
         }
 
-        async Task ReceiveLoop(ClientWebSocket ws, byte[] buffer, CancellationToken ct)
+        /// <summary>Send one binary message now, on the caller's thread; false when not
+        /// connected or the send failed (the receive loop notices a dead socket and reconnects).</summary>
+        public bool SendNow(byte[] data)
         {
-            while (ws.State == WebSocketState.Open && !ct.IsCancellationRequested)
-            {
-                int count = 0;
-                WebSocketReceiveResult r;
-                do
-                {
-                    if (count == buffer.Length)
-                    {
-                        Interlocked.Increment(ref _oversized);
-                        _lastError = "message larger than " + MaxMessageBytes + " bytes";
-                        await ws.CloseOutputAsync(WebSocketCloseStatus.MessageTooBig, "too large", ct).ConfigureAwait(false);
-                        return;
-                    }
-                    r = await ws.ReceiveAsync(new ArraySegment<byte>(buffer, count, buffer.Length - count), ct).ConfigureAwait(false);
-                    if (r.MessageType == WebSocketMessageType.Close)
-                    {
-                        _lastError = "server closed: " + r.CloseStatus + " " + r.CloseStatusDescription;
-                        return;
-                    }
-                    count += r.Count;
-                    Touch();
-                } while (!r.EndOfMessage);
-
-                if (r.MessageType != WebSocketMessageType.Binary) { Interlocked.Increment(ref _textMessages); continue; }
-                var handler = MessageReceived;
-                if (handler != null) handler(buffer, count);
-            }
-        }
-
-        /// <summary>Send one binary message; false when not connected or the send failed
-        /// (the receive loop notices a dead socket and reconnects).</summary>
-        public async Task<bool> SendAsync(byte[] data)
-        {
-            ClientWebSocket ws = _ws;
-            if (ws == null || ws.State != WebSocketState.Open) return false;
             if (data.Length > Protocol.MaxClientMessageBytes) throw new ArgumentException("command exceeds the server's 64 KiB limit");
-            await _sendLock.WaitAsync().ConfigureAwait(false);
+            RawWebSocket ws = _ws;
+            if (ws == null || _state != ConnectionState.Connected) return false;
             try
             {
-                await ws.SendAsync(new ArraySegment<byte>(data), WebSocketMessageType.Binary, true, CancellationToken.None).ConfigureAwait(false);
+                ws.Send(data, 0, data.Length);
                 return true;
             }
             catch (Exception e)
@@ -385,16 +309,16 @@ namespace FipBridge
                 _lastError = Describe(e);
                 return false;
             }
-            finally
-            {
-                _sendLock.Release();
-            }
         }
 
-        /// <summary>Fire-and-forget send from any thread (the main thread must not block).</summary>
+        /// <summary>SendNow on the thread pool (kept for callers that await it).</summary>
+        public Task<bool> SendAsync(byte[] data) { return Task.Run(() => SendNow(data)); }
+
+        /// <summary>Fire-and-forget send from any thread: the main thread never waits on the socket.</summary>
         public void Send(byte[] data)
         {
-            Task.Run(() => SendAsync(data)).ContinueWith(t => { if (t.IsFaulted) _lastError = Describe(t.Exception); });
+            if (data.Length > Protocol.MaxClientMessageBytes) throw new ArgumentException("command exceeds the server's 64 KiB limit");
+            ThreadPool.QueueUserWorkItem(d => SendNow((byte[])d), data);
         }
     }
 }

@@ -1,10 +1,9 @@
-// Why a connect failed, in words a person can act on. ClientWebSocket on mono reports a
-// refused port, an unknown host, a wrong token (HTTP 401) and a wrong path (404) all as
-// "Unable to connect to the remote server", so after a failed connect the transport asks
-// again on a plain socket: a GET of the same path and query without the Upgrade headers.
-// fip-bridge applies its path and token checks before the WebSocket handshake, so it answers
-// 404 / 401 / 403 / 503 as it would have, and 426 (Upgrade Required) when all is well; no
-// WebSocket session is ever opened by the probe. Runs on the transport's background thread.
+// Why a connect failed, in words a person can act on: the messages for each HTTP status of a
+// refused handshake and each socket error, which RawWebSocket reports from its own handshake
+// (a 401 is read there, not guessed). Diagnose asks a server on a plain socket what it thinks
+// of a URL (a GET without the Upgrade headers: fip-bridge checks path and token first, and
+// answers 426 Upgrade Required when all is well, so no session is opened): the transport's
+// fallback for a failure its handshake did not explain, and for tools.
 using System;
 using System.IO;
 using System.Net;
@@ -57,8 +56,8 @@ namespace FipBridge
             int ms = (int)Math.Max(100, timeoutS * 1000);
             IPAddress[] addresses;
             try { addresses = Dns.GetHostAddresses(uri.DnsSafeHost); }
-            catch (SocketException) { return Of(ConnectFailure.UnknownHost, 0, "cannot find the host '" + uri.Host + "' (the name does not resolve): check the URL; a LAN address such as 192.168.1.20 avoids DNS"); }
-            if (addresses.Length == 0) return Of(ConnectFailure.UnknownHost, 0, "cannot find the host '" + uri.Host + "': check the URL");
+            catch (SocketException) { addresses = new IPAddress[0]; }
+            if (addresses.Length == 0) return FromSocketError(SocketError.HostNotFound, where, uri.Port, uri.Host);
 
             SocketError connectError = SocketError.TimedOut;
             foreach (IPAddress address in addresses)
@@ -73,11 +72,16 @@ namespace FipBridge
             return FromSocketError(connectError, where, uri.Port);
         }
 
-        /// <summary>The message for a TCP connect that failed with this error.</summary>
-        public static ConnectDiagnosis FromSocketError(SocketError error, string where, int port)
+        /// <summary>The message for a TCP connect (or name lookup: HostNotFound) that failed
+        /// with this error.</summary>
+        public static ConnectDiagnosis FromSocketError(SocketError error, string where, int port, string host = null)
         {
             switch (error)
             {
+                case SocketError.HostNotFound:
+                case SocketError.NoData:
+                case SocketError.TryAgain:
+                    return Of(ConnectFailure.UnknownHost, 0, "cannot find the host '" + (host ?? where) + "' (the name does not resolve): check the URL; a LAN address such as 192.168.1.20 avoids DNS");
                 case SocketError.ConnectionRefused:
                     return Of(ConnectFailure.Refused, 0, "nothing is listening on " + where + " (connection refused): is fip-bridge running, and on port " + port + "? It prints its WebSocket URL when it starts");
                 case SocketError.TimedOut:
@@ -160,14 +164,27 @@ namespace FipBridge
 
         static int ContentLength(string head)
         {
+            int v;
+            return int.TryParse(Header(head, "Content-Length") ?? "", out v) ? v : -1;
+        }
+
+        /// <summary>An HTTP response's status ("HTTP/1.1 401 ..." -> 401); 0 when not HTTP.</summary>
+        public static int StatusOf(string head)
+        {
+            string[] first = head.Split(new[] { "\r\n" }, 2, StringSplitOptions.None)[0].Split(' ');
+            int status;
+            return first.Length >= 2 && first[0].StartsWith("HTTP/", StringComparison.Ordinal) && int.TryParse(first[1], out status) ? status : 0;
+        }
+
+        /// <summary>A header's value (name case-insensitive, trimmed), or null.</summary>
+        public static string Header(string head, string name)
+        {
             foreach (string line in head.Split(new[] { "\r\n" }, StringSplitOptions.None))
             {
                 int colon = line.IndexOf(':');
-                int v;
-                if (colon > 0 && line.Substring(0, colon).Trim().Equals("Content-Length", StringComparison.OrdinalIgnoreCase)
-                    && int.TryParse(line.Substring(colon + 1).Trim(), out v)) return v;
+                if (colon > 0 && line.Substring(0, colon).Trim().Equals(name, StringComparison.OrdinalIgnoreCase)) return line.Substring(colon + 1).Trim();
             }
-            return -1;
+            return null;
         }
 
         static ConnectDiagnosis Ask(Socket socket, Uri uri, string where, bool hasToken, int ms)
@@ -197,10 +214,8 @@ namespace FipBridge
             }
             if (head.Length == 0)
                 return Of(ConnectFailure.NoAnswer, 0, where + " accepted the connection but sent no answer within " + (ms / 1000.0).ToString("0.#", System.Globalization.CultureInfo.InvariantCulture) + " s (the server frozen or overloaded?)");
-            int status;
-            string[] first = head.Split(new[] { "\r\n" }, 2, StringSplitOptions.None)[0].Split(' ');
-            if (first.Length < 2 || !first[0].StartsWith("HTTP/", StringComparison.Ordinal) || !int.TryParse(first[1], out status))
-                return Of(ConnectFailure.Other, 0, where + " answered, but not in HTTP: is it a fip-bridge server (the viewer's port)?");
+            int status = StatusOf(head);
+            if (status <= 0) return Of(ConnectFailure.Other, 0, where + " answered, but not in HTTP: is it a fip-bridge server (the viewer's port)?");
             int bodyAt = head.IndexOf("\r\n\r\n", StringComparison.Ordinal);
             return FromHttpStatus(status, uri.AbsolutePath, bodyAt < 0 ? "" : head.Substring(bodyAt + 4), where, hasToken);
         }

@@ -4,7 +4,7 @@
 // the first enabled one. A dead link is noticed by the Core watchdog (no message for
 // livenessTimeoutS) and re-opened; the app being paused (a Quest taken off, a phone locked)
 // closes the link and resuming opens a fresh one. WebGL is refused with a message: browsers
-// give C# neither threads nor ClientWebSocket (use the browser viewer's JS client there).
+// give C# neither threads nor sockets (use the browser viewer's JS client there).
 using System;
 using System.Collections.Generic;
 using UnityEngine;
@@ -18,7 +18,7 @@ namespace FipBridge.Unity
     {
         /// <summary>Before FipAvatar (events are drained in Update, poses applied in LateUpdate).</summary>
         public const int ExecutionOrder = FipAvatar.ExecutionOrder - 10;
-        public const string WebGLMessage = "FIP Bridge: WebGL builds are not supported: the browser gives C# no threads and no System.Net.WebSockets. Use a desktop, Android/Quest or iOS build, or the server's browser viewer.";
+        public const string WebGLMessage = "FIP Bridge: WebGL builds are not supported: the browser gives C# no threads and no sockets. Use a desktop, Android/Quest or iOS build, or the server's browser viewer.";
 
         [Tooltip("The server's WebSocket URL (fip-bridge serve / fip-bridge demo).")]
         public string url = "ws://127.0.0.1:8765/ws";

@@ -85,7 +85,7 @@ namespace FipBridge.Tests
                         Thread.Sleep(20);
                     }
                     Assert.That(socket.Connects, Is.EqualTo(0));
-                    StringAssert.Contains("accepted the connection but sent no answer", socket.LastError);
+                    StringAssert.Contains("accepted the connection but did not complete the WebSocket handshake", socket.LastError);
                     Assert.That(CountOf(states, ConnectionState.WaitingToReconnect), Is.GreaterThanOrEqualTo(1));
                     socket.Stop();
                     Assert.That(socket.State, Is.EqualTo(ConnectionState.Stopped));

@@ -190,9 +190,12 @@ namespace FipBridge.Tests
             {
                 client.Socket.Backoff.InitialSeconds = 0.05;
                 client.Socket.Backoff.MaxSeconds = 0.2;
+                var reasons = new List<string>();
+                client.Socket.StateChanged += (state, why) => { if (state == ConnectionState.WaitingToReconnect) lock (reasons) reasons.Add(why); };
                 client.Start();
                 WaitFor(() => client.Socket.Connects >= 3 && client.Socket.OversizedMessages >= 2, 60, "three connections");
-                StringAssert.Contains("larger than 1024", client.Socket.LastError);
+                // The reason comes with each drop (LastError is "" again while the next connection is up).
+                lock (reasons) Assert.That(reasons.Exists(r => r.Contains("larger than 1024")), Is.True, string.Join(" | ", reasons.ToArray()));
             }
         }
     
