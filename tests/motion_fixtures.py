@@ -27,6 +27,21 @@ def smpl_motion(frames: int = 90, fps: float = 60.0, seed: int = 0) -> torch.Ten
     return R.axis_angle_to_matrix(aa)
 
 
+def anatomical_motion(frames: int = 240, fps: float = 60.0) -> torch.Tensor:
+    """(T, 24, 3, 3) a body standing upright whose knees and elbows bend about their hinges
+    (knee: shank back about +X; elbow: forearm forward about -+Y) and whose hips swing
+    forward and back: the motion whose canonical frames (``motion.canonical``) are SMPL's
+    own, so it retargets to exactly these rotations."""
+    t = torch.arange(frames, dtype=torch.float64) / fps
+    aa = torch.zeros(frames, 24, 3, dtype=torch.float64)
+    bend = 0.6 * (1 - torch.cos(2 * math.pi * 0.9 * t))          # 0 .. 69 deg
+    for side, sign in (("L", 1.0), ("R", -1.0)):
+        aa[:, J.JOINT_INDEX[f"{side}_knee"], 0] = bend
+        aa[:, J.JOINT_INDEX[f"{side}_hip"], 0] = -0.4 * torch.sin(2 * math.pi * 0.9 * t)
+        aa[:, J.JOINT_INDEX[f"{side}_elbow"], 1] = -sign * bend
+    return R.axis_angle_to_matrix(aa)
+
+
 def write_smpl_bvh(path: Path, local: torch.Tensor, fps: float, root_speed: float = 1.0,
                    twist: torch.Tensor | None = None, world: torch.Tensor | None = None,
                    extra_spine: bool = False) -> None:

@@ -33,6 +33,7 @@ def _members(archive):
         return [m.name for m in tf if m.isfile() and m.name.lower().endswith((".bvh", ".amc"))]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not ARCHIVES, reason=f"open mocap corpus not at {MOCAP}")
 def test_no_performer_of_the_real_corpus_is_in_two_splits():
     """Every clip of the open corpus gets a performer group; the split is by group, every
@@ -56,7 +57,10 @@ def test_no_performer_of_the_real_corpus_is_in_two_splits():
     assert {"cmu:salsa", "cmu:indian", "cmu:martial"} <= set(clips_of)
     assert len([g for g in clips_of if g.startswith("reactidle:")]) == 14  # 22 clips, 14 ids
     # each family trains on someone and tests on someone
-    for fam in ("cmu", "bandai", "reactidle"):
+    assert sorted(g for g in clips_of if g.startswith("hdm05:")) == [
+        "hdm05:bd", "hdm05:bk", "hdm05:dg", "hdm05:mm", "hdm05:tr"]   # five actors
+    assert split["hdm05:dg"] == "test" and split["hdm05:mm"] == "val"
+    for fam in ("cmu", "bandai", "reactidle", "hdm05"):
         got = {split[g] for g in clips_of if g.startswith(fam + ":")}
         assert {"train", "test"} <= got, (fam, got)
     # the shipped model's training groups are exactly this split's train groups
@@ -78,6 +82,9 @@ def test_new_archives_name_their_performers():
     assert guess_meta("r.tar.xz::reactidle/acted/003_acted.bvh")["subject"] == "003"
     assert subject_key(guess_meta("r.tar.xz::reactidle/genuine/003_genuine.bvh")) == "reactidle:003"
     assert guess_meta("r.tar.xz::reactidle/genuine/003_genuine.bvh")["licence"] == "MIT"
+    take = guess_meta("h.tar.xz::hdm05/bk/HDM_bk_hopBothLegs1hops_003_120.amc")
+    assert subject_key(take) == "hdm05:bk" and take["licence"] == "CC-BY-SA-3.0"
+    assert subject_key(guess_meta("hdm05/dg/HDM_dg.asf")) == "hdm05:dg"
 
 
 def test_mirror_clip_swaps_sides_and_reflects_x():
@@ -194,6 +201,7 @@ def test_realistic_sensors_differ_from_the_smoothed_ones(built):
     assert np.array_equal(resynthesize(seq, 1)["imu_norm"], n1)  # seeded
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (MOCAP / "cmu-asfamc.tar.xz").is_file(), reason="open corpus missing")
 def test_evaluate_held_out_performers_only():
     """``--performers test`` keeps only the held-out subject (CMU 03 of 02/03)."""
@@ -207,6 +215,7 @@ def test_evaluate_held_out_performers_only():
     assert got["per_sequence_mean"]["SIP"] > 0 and np.isfinite(got["Pos"])
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (MOCAP / "cmu-bvh.tar.xz").is_file(), reason="open corpus missing")
 def test_evaluate_test_performers_keeps_subjects_the_corpus_never_had(tmp_path):
     """A CMU subject outside the corpus (as the hidden 05-07) is unseen, so ``--performers

@@ -14,7 +14,7 @@ from fip_bridge.motion.files import load_motions
 from fip_bridge.motion.resample import resample, trim_glitches
 from fip_bridge.motion.retarget import JointMap, Retargeted, canonical_tpose, retarget
 
-from motion_fixtures import MOCAP, smpl_joint_map, smpl_motion, write_smpl_bvh
+from motion_fixtures import MOCAP, anatomical_motion, smpl_joint_map, smpl_motion, write_smpl_bvh
 
 
 def _angle_deg(a, b):
@@ -22,34 +22,37 @@ def _angle_deg(a, b):
 
 
 def test_smpl_named_bvh_round_trips(tmp_path):
-    local = smpl_motion(60)
+    local = anatomical_motion(120)
     write_smpl_bvh(tmp_path / "a.bvh", local, fps=60)
     src = load_bvh(tmp_path / "a.bvh", unit="cm")
     clip, fid = retarget(src, JointMap.load(smpl_joint_map(tmp_path / "m.json")))
     assert fid["pos_max_m"] < 1e-4 and fid["dir_max_deg"] < 0.05
-    # the rotations are the ones the file was written from (BVH keeps 6 decimals)
-    assert _angle_deg(clip.local_rot[:, list(J.REGRESSED_JOINTS)], local[:, list(J.REGRESSED_JOINTS)]).max() < 0.05
+    # the rotations are the ones the file was written from: the canonical frames of an
+    # anatomical motion are SMPL's own (within 0.2 deg: the fits average over frames)
+    assert _angle_deg(clip.local_rot[:, list(J.REGRESSED_JOINTS)], local[:, list(J.REGRESSED_JOINTS)]).max() < 0.2
     assert torch.allclose(clip.rest_joints.double(), canonical_tpose(), atol=1e-5)
 
 
-def test_zero_pose_that_is_not_a_tpose_is_recovered_from_a_reference_frame(tmp_path):
+def test_a_zero_pose_that_is_not_a_tpose_changes_no_label(tmp_path):
     """Every joint frame turned by a constant rotation, as in Bandai's rig: the zero pose is
-    not a T-pose, and the twist must come from the reference frame (a T-pose, here frame 0)."""
+    not a T-pose. The labels come from the body's geometry, so the zero pose and a reference
+    frame (a T-pose, frame 0) give the same rotations, the written ones; taking the rig's
+    frames as they are (a fixed ``"rest": {"rotations": ...}`` of identities) is far off."""
     g = torch.Generator().manual_seed(3)
     twist = R.axis_angle_to_matrix(torch.randn(24, 3, generator=g, dtype=torch.float64) * 1.2)
-    local = smpl_motion(60, seed=4)
-    local[0] = torch.eye(3, dtype=torch.float64)
+    local = anatomical_motion(120)
     write_smpl_bvh(tmp_path / "t.bvh", local, fps=60, twist=twist)
     src = load_bvh(tmp_path / "t.bvh", unit="cm")
-    zero_pose_ok = JointMap.load(smpl_joint_map(tmp_path / "z.json"))
-    clip_zero, _ = retarget(src, zero_pose_ok)
+    clip_zero, _ = retarget(src, JointMap.load(smpl_joint_map(tmp_path / "z.json")))
     clip, fid = retarget(src, JointMap.load(smpl_joint_map(tmp_path / "f.json", {"frame": 0})))
+    as_is = {"rotations": [[1.0, 0.0, 0.0, 0.0]] * 24}
+    clip_as_is, _ = retarget(src, JointMap.load(smpl_joint_map(tmp_path / "r.json", as_is)))
     want = local_to_global(local)
     got = local_to_global(clip.local_rot.double())
     assert fid["pos_max_m"] < 1e-4
-    assert _angle_deg(got, want).max() < 0.1
-    # reading the twisted zero pose as a T-pose would be badly wrong: the test can fail
-    assert _angle_deg(local_to_global(clip_zero.local_rot.double()), want).mean() > 10
+    assert _angle_deg(got, want).max() < 0.5
+    assert _angle_deg(local_to_global(clip_zero.local_rot.double()), got).max() < 0.2
+    assert _angle_deg(local_to_global(clip_as_is.local_rot.double()), want).mean() > 10
 
 
 def test_resample_120_subsamples_and_30_slerps():

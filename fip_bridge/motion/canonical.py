@@ -24,9 +24,9 @@ spine1/2/3, neck, head    world up (+Y)                          the hip line (s
 collars                   collar -> shoulder bone                world up, while upright
 upper arm, forearm        their bones (along +-X)                the elbow's hinge axis
                                                                  (upper x fore: -+Y), by sin^2
-                                                                 of the elbow's bend
+                                                                 of the elbow's bend past 25 deg
 thigh, shank              their bones (down)                     the knee's hinge axis (thigh x
-                                                                 shank: +X), by sin^2 of the bend
+                                                                 shank: +X), the same
 ankle, wrist              bone to the toe / hand point           the parent's frame (no twist
                                                                  on average)
 toes, hands (leaves)      -                                      the parent's frame
@@ -42,6 +42,8 @@ twist is zero); the pelvis, having no parent, then takes the hips-to-neck line a
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from ..body import joints as J
@@ -49,7 +51,8 @@ from ..body import rotations as R
 
 Tensor = torch.Tensor
 _X, _Y, _Z = torch.eye(3, dtype=torch.float64)
-MIN_WEIGHT = 5.0     # frame-weights a rule needs (5 fully upright frames; ~40 at a 20 deg bend)
+MIN_WEIGHT = 5.0     # frame-weights a rule needs (5 fully upright frames; ~10 at a 60 deg bend)
+MIN_BEND = math.radians(25)   # a hinge's axis counts from this bend on
 _IX = J.JOINT_INDEX
 
 
@@ -107,10 +110,12 @@ def canonical_frames(glob_rs: Tensor, p: Tensor, canon: Tensor) -> tuple[Tensor,
         return p[:, k] - p[:, j], (canon[k] - canon[j]).expand(T, 3)
 
     def hinge(top: int, mid: int, low: int, flex: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """The hinge axis at ``mid`` (measured, T-pose) and its weight sin^2(bend)."""
+        """The hinge axis at ``mid`` (measured, T-pose) and its weight: sin^2 of the bend
+        beyond ``MIN_BEND`` (a near-straight limb's cross product is the carrying angle,
+        hyperextension or noise, and may point anywhere)."""
         n = torch.cross(_unit(p[:, mid] - p[:, top]), _unit(p[:, low] - p[:, mid]), dim=-1)
         n_c = _unit(torch.cross(canon[mid] - canon[top], flex, dim=-1)).expand(T, 3)
-        return n, n_c, (n * n).sum(-1)
+        return n, n_c, ((n * n).sum(-1) - math.sin(MIN_BEND) ** 2).clamp_min(0.0)
 
     lateral = {"hips": p[:, _IX["L_hip"]] - p[:, _IX["R_hip"]],
                "shoulders": p[:, _IX["L_shoulder"]] - p[:, _IX["R_shoulder"]]}

@@ -6,17 +6,18 @@ T-pose of ``canonical_tpose()``. The method, per SMPL joint ``j``:
 1. ``j`` takes the rotation of one source joint (``rs``) and its position from a source
    joint, an End Site, or a point between two joints (a joint map, ``maps/*.json`` or the
    user's own file).
-2. A reference pose fixes how each source joint's frame sits in a T-pose: the zero pose
-   (when it is a T-pose, as in CMU) or a standing frame (Bandai, whose bones lie along local
-   X). In that pose the heading is removed and each joint is swung so its bones point along
-   the canonical T-pose directions (one child: the smallest rotation; several: the best fit,
-   Kabsch), which keeps the twist the body really had: ``A_j = S_j @ H^T @ G_rs(ref)``.
+2. One constant per joint, ``A_j``, says how the source bone sits in the body's T-pose.
+   It is found from the body's geometry over the clip (``motion.canonical``: the upright
+   trunk, the knees' and elbows' hinges), never from the rig's reference pose, so the same
+   motion gives the same labels whatever rig it was exported from; a joint map may still
+   fix the constants for an odd rig (``"rest": {"rotations": ...}``).
 3. Every frame: ``G_j(t) = fix(t) @ G_rs(t) @ A_j^T``, where ``fix`` (the smallest rotation
    between predicted and actual bone direction) only acts where a source chain between two
    mapped joints bends.
 
-The subject's own rest skeleton comes out too, with the source's bone lengths, so forward
-kinematics of the result reproduces the source's joint positions (see ``fidelity``).
+The subject's own rest skeleton comes out too, read from a reference pose (the zero pose,
+or for rest ``"auto"`` the clip's most upright frame) with the source's bone lengths, so
+forward kinematics of the result reproduces the source's joint positions (see ``fidelity``).
 """
 
 from __future__ import annotations
@@ -127,15 +128,6 @@ def _kabsch(src: Tensor, dst: Tensor) -> Tensor:
     return vh.transpose(-1, -2) @ fix @ u.transpose(-1, -2)
 
 
-def _heading(pos: Tensor) -> Tensor:
-    """Yaw-only rotation taking +Z to the body's forward (from the hips' left-right line)."""
-    left = pos[J.JOINT_INDEX["L_hip"]] - pos[J.JOINT_INDEX["R_hip"]]
-    fwd = torch.cross(left, _UP, dim=-1)
-    fwd = torch.stack((fwd[0], fwd.new_zeros(()), fwd[2]))
-    fwd = fwd / fwd.norm().clamp_min(1e-9)
-    return torch.stack((torch.cross(_UP, fwd, dim=-1), _UP, fwd), dim=-1)
-
-
 class _Resolver:
     """Turns a joint map into source indices and per-frame SMPL joint positions."""
 
@@ -233,7 +225,9 @@ def retarget(src: SourceMotion, jmap: JointMap | None = None) -> tuple[Retargete
         if len(kids) == 1:
             pred = glob[:, j] @ (rest[kids[0]] - rest[j])
             glob[:, j] = R.rotation_between(pred, pos_t[:, kids[0]] - pos_t[:, j]) @ glob[:, j]
-        elif kids:  # children may ride on different source bones (ASF): best fit per frame
+        elif kids and j != 0:  # children may ride on other source bones: best fit per frame
+            # (never the pelvis: the root sensor must follow its own bone, ReActIdle's hips
+            # ride on pelvis.L/R bones that turn on their own)
             glob[:, j] = _kabsch((rest[kids] - rest[j]).expand(len(glob), -1, -1),
                                  pos_t[:, kids] - pos_t[:, j, None])
     for j in none:  # leaves with no source point ride on their parent
@@ -274,34 +268,15 @@ def _frame(glob: Tensor, pos: Tensor, k: int) -> tuple[Tensor, Tensor]:
     return glob[int(k):int(k) + 1], pos[int(k):int(k) + 1]
 
 
-def _tpose_frames(ref_smpl: Tensor, ref_rot: Tensor, canon: Tensor, none: list[int],
-                  remove_heading: bool) -> Tensor:
-    """A_j = S_j @ H^T @ G_rs(ref): each source joint's frame in the T-pose, from a
-    reference pose (SMPL joint positions ``ref_smpl`` and the source rotations ``ref_rot``)."""
-    heading = _heading(ref_smpl) if remove_heading else torch.eye(3, dtype=torch.float64)
-    local = (ref_smpl - ref_smpl[0]) @ heading  # heading-free positions
-    unit = lambda x: x / x.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-    align = torch.eye(3, dtype=torch.float64).repeat(24, 1, 1)
-    for j in range(24):
-        kids = [c for c in J.children(j) if c not in none]
-        if len(kids) == 1:
-            align[j] = R.rotation_between(local[kids[0]] - local[j], canon[kids[0]] - canon[j])
-        elif kids:
-            align[j] = _kabsch(unit(local[kids] - local[j]), unit(canon[kids] - canon[j]))
-        else:  # no bone to align (head, wrists, hands): keep the parent's relative orientation
-            align[j] = align[J.PARENTS[j]]
-    return align @ heading.T @ ref_rot
-
-
-def rig_rest_rotations(src: SourceMotion, jmap: JointMap, frame: int) -> list[list[float]]:
-    """The T-pose frames A_j of a rig from one standing frame, as quaternions for a joint
-    map's ``"rest": {"rotations": ...}``, so every clip of the rig shares one convention."""
+def rig_rest_rotations(src: SourceMotion, jmap: JointMap) -> list[list[float]]:
+    """The canonical T-pose frames A_j one clip gives a rig (``motion.canonical``), as
+    quaternions for a joint map's ``"rest": {"rotations": ...}``: for an odd rig whose clips
+    should all share the constants of one well-moving clip."""
     res = _Resolver(src, jmap)
     glob, pos = _source_fk(torch.as_tensor(src.local_rot, dtype=torch.float64),
                            torch.as_tensor(src.local_trans, dtype=torch.float64), src.parents)
-    g, p = _frame(glob, pos, frame)
-    a = _tpose_frames(res.positions(g, p)[0], g[0, torch.tensor(res.rot_src)], canonical_tpose(),
-                      res.unmapped(), True)
+    a, _ = canonical_frames(glob[:, torch.tensor(res.rot_src)], res.positions(glob, pos),
+                            canonical_tpose())
     return [[round(float(x), 7) for x in q] for q in R.matrix_to_quat(a)]
 
 

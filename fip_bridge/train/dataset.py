@@ -57,6 +57,7 @@ TRAINED = frozenset({
                                "proud", "sad", "tired")),
     *(f"cmu:{s}" for s in ("02", "08", "09", "12", "13", "indian", "martial")),
     *(f"reactidle:{s}" for s in ("000", "002", "003", "008", "010", "011", "013", "014", "015")),
+    *(f"hdm05:{s}" for s in ("bd", "bk", "tr")),
 })
 HELD_BY_FRACTION = {"bandai:exhausted": "val", **{f"bandai:{s}": "test" for s in (
     "childish", "giant", "old", "youthful")}}
