@@ -50,7 +50,9 @@ namespace FipBridge.Unity
 
     /// <summary>Puts a Humanoid rig into the T-pose its Avatar stored at import, and back on
     /// Dispose: Unity's Humanoid import requires that pose, so it is the reliable rest pose
-    /// whatever pose the model stands in.</summary>
+    /// whatever pose the model stands in. The stored pose is by transform name, so only the
+    /// Animator's human bones (found through its humanoid map) and the transforms above them
+    /// are posed: a prop or accessory that shares a bone's name is never moved.</summary>
     public struct AvatarTPose : IDisposable
     {
         readonly List<Transform> _moved;
@@ -70,18 +72,23 @@ namespace FipBridge.Unity
                 Debug.LogWarning("FIP Bridge: the Avatar stores no T-pose (reimport it); using the current pose.", animator);
                 return;
             }
-            var byName = new Dictionary<string, Transform>();
-            foreach (Transform t in animator.GetComponentsInChildren<Transform>(true))
-                if (!byName.ContainsKey(t.name)) byName[t.name] = t;
+            var stored = new Dictionary<string, SkeletonBone>();
             foreach (SkeletonBone b in skeleton)
+                if (b.name != null && !stored.ContainsKey(b.name)) stored[b.name] = b;
+            var posed = new HashSet<Transform>();
+            foreach (HumanBodyBones? bone in FipAvatar.BoneMap())
             {
-                Transform t;
-                if (!byName.TryGetValue(b.name, out t) || t == animator.transform) continue;
-                _moved.Add(t);
-                _rotations.Add(t.localRotation);
-                _positions.Add(t.localPosition);
-                t.localRotation = b.rotation;
-                t.localPosition = b.position;
+                if (!bone.HasValue) continue;
+                for (Transform t = animator.GetBoneTransform(bone.Value); t != null && t != animator.transform; t = t.parent)
+                {
+                    SkeletonBone b;
+                    if (!posed.Add(t) || !stored.TryGetValue(t.name, out b)) continue;
+                    _moved.Add(t);
+                    _rotations.Add(t.localRotation);
+                    _positions.Add(t.localPosition);
+                    t.localRotation = b.rotation;
+                    t.localPosition = b.position;
+                }
             }
         }
 

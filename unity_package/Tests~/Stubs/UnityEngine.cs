@@ -85,6 +85,12 @@ namespace UnityEngine
         public Transform parent { get { return _parent; } set { SetParent(value); } }
         public int childCount { get { return _children.Count; } }
         public Transform GetChild(int index) { return _children[index]; }
+        public void SetAsFirstSibling()
+        {
+            if (_parent == null) return;
+            _parent._children.Remove(this);
+            _parent._children.Insert(0, this);
+        }
 
         /// <summary>Keeps the world pose, as Unity's default does.</summary>
         public void SetParent(Transform p)
@@ -138,7 +144,9 @@ namespace UnityEngine
 
     public class Avatar : Object
     {
-        public HumanDescription humanDescription { get { return default(HumanDescription); } }
+        /// <summary>Not Unity API: what humanDescription returns (the import's stored T-pose).</summary>
+        public HumanDescription humanDescriptionForTests;
+        public HumanDescription humanDescription { get { return humanDescriptionForTests; } }
     }
 
     public struct HumanDescription { public SkeletonBone[] skeleton; }

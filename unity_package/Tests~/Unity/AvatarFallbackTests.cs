@@ -1,7 +1,8 @@
 // FipAvatar on a stub Humanoid (GameObjects, a Transform hierarchy, an Animator whose bone map
 // the test fills; no Neck, so the head is placed through a virtual joint): Setup through the
 // Animator, stale frames blending back to the Animator's pose (with and without a
-// controller), Hold, and OnDisable putting back every bone it moved. LateUpdate and OnDisable
+// controller), Hold, the stored T-pose reaching bones only (never a prop with a bone's
+// name), and OnDisable putting back every bone it moved. LateUpdate and OnDisable
 // are invoked by reflection as Unity invokes them; frames come through SetSource.
 using System;
 using System.Collections.Generic;
@@ -199,6 +200,51 @@ namespace FipBridge.Tests.UnityLayer
             Assert.That(h.Avatar.Receiving, Is.False);
             Assert.That(Angle(h.Bones[LeftElbow].rotation, elbow), Is.LessThan(0.01));
             Assert.That(Distance(h.Bones[Head].position, head), Is.LessThan(1e-5));
+        }
+
+        [Test]
+        public void TheStoredTPoseReachesTheBonesAndNeverAPropWithABonesName()
+        {
+            // The Avatar's stored T-pose is by name. A prop named like the left elbow sits first
+            // in the hierarchy; the model stands with that elbow bent. Only the bone is posed.
+            Vec3[] offsets = StaleOffsets();
+            Humanoid h = Build(offsets);
+            var skeleton = new List<SkeletonBone>();
+            for (int j = 0; j < 24; j++)
+                if (h.Bones[j] != null) skeleton.Add(new SkeletonBone { name = h.Bones[j].name, rotation = h.Rot[j], position = h.Pos[j] });
+            h.Animator.avatar = new UnityEngine.Avatar { humanDescriptionForTests = new HumanDescription { skeleton = skeleton.ToArray() } };
+            var prop = new GameObject(Protocol.HumanoidBones[LeftElbow]).transform;
+            prop.SetParent(h.Root.transform);
+            prop.SetAsFirstSibling();   // found before the bone by a search of the hierarchy by name
+            Quaternion propRot = FipUnityMath.ToUnity(Quat.AxisAngle(new Vec3(0, 0, 1), 0.3));
+            prop.localRotation = propRot;
+            Quaternion bent = FipUnityMath.ToUnity(Quat.AxisAngle(new Vec3(0, 1, 0), 0.9)) * h.Rot[LeftElbow];
+            h.Bones[LeftElbow].localRotation = bent;
+
+            using (new AvatarTPose(h.Animator))
+            {
+                Assert.That(Angle(h.Bones[LeftElbow].localRotation, h.Rot[LeftElbow]), Is.LessThan(0.01), "the bone in its stored T-pose");
+                Assert.That(Angle(prop.localRotation, propRot), Is.LessThan(0.01), "the prop untouched");
+            }
+            Assert.That(Angle(h.Bones[LeftElbow].localRotation, bent), Is.LessThan(0.01), "put back after the capture");
+
+            // Driven by a performer in T-pose (identity rotations), the avatar stands in the
+            // stored T-pose, not in the pose it was set up in.
+            h.Avatar.restPose = RestPoseSource.AvatarTPose;
+            h.Avatar.blendSeconds = 0f;
+            Assert.That(h.Avatar.Setup(), Is.True);
+            var d = new Driven(h, offsets);
+            d.Buffer.Push(new FrameMessage { Performer = 0, Seq = 1, TimeUs = 1, Rotations = MsgPackTestsIdentity() }, FipClient.Now);
+            Call(h.Avatar, "LateUpdate");
+            Assert.That(Angle(h.Bones[LeftElbow].localRotation, h.Rot[LeftElbow]), Is.LessThan(0.01));
+            Assert.That(Angle(prop.localRotation, propRot), Is.LessThan(0.01));
+        }
+
+        static Quat[] MsgPackTestsIdentity()
+        {
+            var q = new Quat[24];
+            for (int j = 0; j < 24; j++) q[j] = Quat.Identity;
+            return q;
         }
 
         [Test]
