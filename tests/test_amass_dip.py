@@ -198,6 +198,7 @@ def test_dip_recording_gives_an_evaluation_sequence_with_real_sensors(tmp_path):
     assert [x.name for x in seqs] == ["s_09/01"] and skipped == [str(bad)]
 
 
+@pytest.mark.slow
 def test_amass_flows_into_a_training_dataset(smpl_npz, tmp_path):
     from fip_bridge.train.dataset import build_dataset
     from fip_bridge.train.shards import iter_sequences

@@ -327,6 +327,7 @@ def test_cmu_first_clip_and_t_pose():
     assert unit(m.end_sites[j("ltoes")])[2] > 0.99  # feet point +Z: it faces +Z
 
 
+@pytest.mark.slow
 def test_cmu_asfamc_agrees_with_the_cmu_bvh_conversion():
     """02_01 in both archives: limb directions must match frame by frame (the BVH has one
     extra T-pose frame in front); a wrong Euler or axis convention is off by 25-65 deg."""

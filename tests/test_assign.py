@@ -13,6 +13,8 @@ import time
 import tomllib
 from pathlib import Path
 
+import pytest
+
 from fip_bridge.body.joints import SENSOR_SITES
 from fip_bridge.server.assign import AssignSession, with_sites
 from fip_bridge.server.config import from_dict, load_config
@@ -68,6 +70,7 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_serve_assign_with_trackers_moved_one_at_a_time(tmp_path):
     port = free_udp_port()
     env = {**os.environ, "HOME": str(tmp_path), "FIP_BRIDGE_SENSOR_HOST": "127.0.0.1",
@@ -100,6 +103,7 @@ def test_serve_assign_with_trackers_moved_one_at_a_time(tmp_path):
     assert cfg.performers[0].sites == want, (cfg.performers[0].sites, SENSOR_SITES)
 
 
+@pytest.mark.slow
 def test_assign_from_a_websocket_client_as_the_viewer_does(tmp_path):
     """The viewer's "Assign sensors": the ``assign`` command, then ``assign`` messages to that
     client (prompt, assigned, ... done) while the trackers move one at a time; the result

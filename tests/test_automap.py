@@ -65,6 +65,7 @@ def test_split_name_reads_the_usual_conventions(name, want):
     assert split_name(name) == want
 
 
+@pytest.mark.slow
 @needs_mocap
 @pytest.mark.parametrize("rig", [MIXAMO, BIPED], ids=["mixamo", "biped"])
 def test_a_renamed_cmu_clip_retargets_as_the_builtin_map_does(rig):
@@ -80,6 +81,7 @@ def test_a_renamed_cmu_clip_retargets_as_the_builtin_map_does(rig):
     assert torch.allclose(got.rest_joints, ref.rest_joints, atol=1e-5)
 
 
+@pytest.mark.slow
 @needs_mocap
 def test_a_z_up_file_is_turned_upright():
     src = load_bvh(_renamed(_cmu_text(), MIXAMO), name="09_03")
@@ -116,6 +118,7 @@ def test_a_rig_whose_zero_pose_is_no_pose_takes_a_standing_frame():
     assert float(ang.median()) < 20.0   # legs agree with the rig's hand-fixed rest frames
 
 
+@pytest.mark.slow
 def test_a_rig_without_legs_is_refused_by_name(tmp_path):
     bvh = """HIERARCHY
 ROOT Hips
@@ -153,6 +156,7 @@ Frame Time: 0.0166667
     assert "skipped 1" in r.stdout and "L_ankle" in r.stdout, r.stdout
 
 
+@pytest.mark.slow
 @needs_mocap
 def test_cli_checks_writes_and_evaluates_a_renamed_rig(tmp_path):
     """As a user with a Mixamo-named export: ``motion check --write-map`` shows the guess,

@@ -1,8 +1,8 @@
 """``fip-bridge bench server`` end to end: a real server process, real UDP sensors from
 another process, real WebSocket clients; the JSON carries the per-stage breakdown, and a
 client that never reads (tiny receive window, positions subscribed) does not cost the other
-client its frames. The latency numbers themselves are the benchmark's to report (README
-"Measured"), not this test's to time."""
+client its frames. The latency numbers themselves are the benchmark's to report
+(docs/benchmarks.md), not this test's to time."""
 
 from __future__ import annotations
 
@@ -10,9 +10,12 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from fip_bridge.server.profile import STAGES
 
 
+@pytest.mark.slow
 def test_bench_server_reports_stages_and_survives_a_stalled_client(ckpt):
     r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", "bench", "server", "--json",
                         "--checkpoint", str(ckpt), "--runner", "fast", "--performers", "2",

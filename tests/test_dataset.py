@@ -33,6 +33,7 @@ def archive(tmp_path_factory):
     return tar, smpl_joint_map(d / "map.json")
 
 
+@pytest.mark.slow
 def test_build_writes_shards_splits_by_subject_and_lists_what_it_skipped(archive, tmp_path):
     tar, jmap = archive
     out = tmp_path / "ds"
@@ -70,6 +71,7 @@ def test_build_writes_shards_splits_by_subject_and_lists_what_it_skipped(archive
     assert len({tuple(np.round(s["measurements"], 4)) for s in seqs}) > 5
 
 
+@pytest.mark.slow
 def test_build_is_seeded_and_inspect_reports_sanity(archive, tmp_path):
     tar, jmap = archive
     a = build_dataset([tar], tmp_path / "a", bodies=1, seed=5, joint_map=str(jmap), workers=1,
@@ -112,6 +114,7 @@ def test_holdout_performers_go_whole_to_their_split():
     assert sum(sp[f"bandai:{s}"] == "test" for s in "abcdefg") >= 1
 
 
+@pytest.mark.slow
 def test_cli_build_reports_a_bad_source_clearly(tmp_path):
     r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", "dataset", "build", "--source",
                         str(tmp_path / "missing.bvh"), "--out", str(tmp_path / "o"), "--quiet"],
@@ -119,6 +122,7 @@ def test_cli_build_reports_a_bad_source_clearly(tmp_path):
     assert r.returncode != 0 and "missing.bvh" in r.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not MOCAP.is_dir(), reason=f"open mocap corpus not at {MOCAP}")
 def test_build_on_real_cmu_asfamc_clips(tmp_path):
     s = build_dataset([MOCAP / "cmu-asfamc.tar.xz"], tmp_path / "r", bodies=1, workers=2,
@@ -128,6 +132,7 @@ def test_build_on_real_cmu_asfamc_clips(tmp_path):
     assert f["pos_mean_m"] < 0.02
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not MOCAP.is_dir(), reason=f"open mocap corpus not at {MOCAP}")
 def test_motion_check_command():
     r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", "motion", "check", "--source",

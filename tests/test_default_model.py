@@ -24,6 +24,7 @@ def test_default_model_is_shipped_small_and_plain():
     assert isinstance(model, FIP) and not model.training and config["ablation"] == "none"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (MOCAP / "cmu-asfamc.tar.xz").is_file(), reason="open corpus missing")
 @pytest.mark.parametrize("runner, tol", [("eager", 0.05), ("onnx-int8", 0.1)])
 def test_default_model_matches_the_model_cards_quick_check(runner, tol):

@@ -40,6 +40,7 @@ def setup(tmp_path_factory):
             "base": evaluate_model(model, seqs)}
 
 
+@pytest.mark.slow
 def test_cli_json_is_one_object_with_metrics_per_corpus_and_a_report(setup, capsys, tmp_path):
     rep = tmp_path / "rep"
     rc = main(["evaluate", "--checkpoint", setup["ckpt"], "--source", *setup["files"],
@@ -64,6 +65,7 @@ def test_cli_json_is_one_object_with_metrics_per_corpus_and_a_report(setup, caps
     assert json.loads((rep / "summary.json").read_text())["frames"] == out["frames"]
 
 
+@pytest.mark.slow
 def test_batched_stream_equals_the_sequence_forward(setup):
     """Padding, masking and batching performers change nothing: the streamed, batched
     metrics equal those of each sequence run alone through ``FIP.forward``."""
@@ -131,6 +133,7 @@ def test_the_evaluation_set_is_seeded(setup):
     assert torch.equal(x0, x0b) and not torch.equal(x0, x1)
 
 
+@pytest.mark.slow
 def test_dataset_split_with_table_bodies_scores_the_mesh(setup, tmp_path):
     """``--data``: shards written in the builder's format; table bodies carry a mesh."""
     proc = ClipProcessor(1, 0, setup["map"])

@@ -51,6 +51,7 @@ def _max_diff(model, fast, frames=FRAMES, b=4, seed=0):
     return err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kwargs", [{}, {"shape_fusion": "add"}, {"ik": "mlp"}, {"use_shape": False},
                                     {"shared_integral": False}])
 def test_torch_backend_equals_fipstream(kwargs):
@@ -67,6 +68,7 @@ def test_default_init_positions_exact_rotations_close():
     assert err["global_rotations"] < 1e-4 and err["local_rotations"] < 1e-4, err
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not onnxruntime_available(), reason="onnxruntime not installed")
 def test_onnxruntime_backend_equals_fipstream():
     model = conditioned_fip(seed=5)

@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from fip_bridge.server.demo_clip import DEMO_PATH
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,6 +28,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_demo_on_a_busy_port_says_so_in_one_line(tmp_path):
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
@@ -39,6 +42,7 @@ def test_demo_on_a_busy_port_says_so_in_one_line(tmp_path):
     assert f"port {port}" in lines[0] and "in use" in lines[0] and "--port" in lines[0]
 
 
+@pytest.mark.slow
 def test_a_missing_config_file_is_named_in_one_line(tmp_path):
     r = fip_bridge("serve", "--config", "missing.toml", cwd=tmp_path, timeout=60)
     assert r.returncode == 2
@@ -60,6 +64,7 @@ def _served(tmp_path, *extra: str) -> subprocess.CompletedProcess:
     return r
 
 
+@pytest.mark.slow
 def test_uncalibrated_frames_are_said_once_with_how_to_calibrate(tmp_path):
     r = _served(tmp_path)   # ~180 frames, none calibrated
     said = [ln for ln in r.stderr.splitlines() if "not calibrated" in ln]
@@ -69,6 +74,7 @@ def test_uncalibrated_frames_are_said_once_with_how_to_calibrate(tmp_path):
     assert "viewer" in line and '"calibrate"' in line
 
 
+@pytest.mark.slow
 def test_a_running_calibration_is_not_called_uncalibrated(tmp_path):
     r = _served(tmp_path, "--calibrate")   # counting down, then holding: the frames say so
     assert "not calibrated" not in r.stderr, r.stderr

@@ -107,6 +107,7 @@ def test_origin_policy(origin, host, ok):
 
 # -- live ---------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_a_foreign_origin_is_refused_and_cannot_drive_the_server(ckpt, tmp_path):
     """Finding 2: a page on https://evil.example got 101, frames, and its commands obeyed
     (a calibration file written)."""
@@ -132,6 +133,7 @@ def test_a_foreign_origin_is_refused_and_cannot_drive_the_server(ckpt, tmp_path)
     assert not cal.exists() or not list(cal.iterdir())  # no command was obeyed
 
 
+@pytest.mark.slow
 def test_a_flooding_client_is_closed_and_the_others_keep_their_frames(ckpt):
     """Finding 3: a client sending 1-byte invalid messages made new connections time out for
     21 s and another client get 2 frames in 23 s; now it gets one error and a 1008 close."""
@@ -179,6 +181,7 @@ def test_a_client_over_its_command_budget_is_closed(ckpt, monkeypatch):
     assert kinds[-1] == "rate_limited" and kinds.count("rate_limited") == 1
 
 
+@pytest.mark.slow
 def test_never_reading_clients_keep_bounded_queues_and_are_disconnected(ckpt, monkeypatch):
     """Finding 3: with 20 never-reading clients, every set_measurements grew every queue by
     one ``performers`` message, and clients that never read were never disconnected."""

@@ -45,6 +45,7 @@ def test_good_server_values_are_kept():
     assert from_dict(tomllib.loads('[server]\ntoken = ""\n')).token is None
 
 
+@pytest.mark.slow
 def test_the_cli_reports_a_bad_token_type_in_one_line(tmp_path):
     """``token = 123`` used to start, then fail every handshake with a traceback."""
     f = tmp_path / "bad.toml"
@@ -58,6 +59,7 @@ def test_the_cli_reports_a_bad_token_type_in_one_line(tmp_path):
     assert isinstance(load_config(None).token, type(None))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["serve", "demo"])
 def test_a_thread_count_it_cannot_use_is_a_one_line_error(command):
     r = subprocess.run([sys.executable, "-m", "fip_bridge.cli", command, "--threads", "0",

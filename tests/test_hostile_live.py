@@ -23,6 +23,8 @@ from fip_bridge.sensors.wire import fipudp, osc
 from live_fixtures import interrupt
 from server_fixtures import SITES, motion
 
+pytestmark = pytest.mark.slow   # every test here starts a server process
+
 HOSTILE = b"#bundle\0" + bytes(8) + struct.pack(">i", -4)
 # python-osc logs "Could not identify content type" on the root logger for each of these
 GARBAGE = b"#bundle\0" + bytes(8) + struct.pack(">i", 4) + b"abcd"

@@ -212,6 +212,7 @@ HANDSHAKE = bytes.fromhex("00 00 00 03 00 00 00 00 00 00 00 01 00 00 00 00 00 00
                           "00 00 00 01")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("parser_cls", list(_seeds()), ids=lambda c: c.name)
 def test_fuzz(parser_cls):
     """``N`` inputs through one parser instance (streams keep state across them): random

@@ -75,6 +75,7 @@ def test_engine_pose_equals_torch_fk_of_its_rotations_and_profiles_every_stage()
     assert s["model"]["median_ms"] > 0 and s["fk"]["median_ms"] > 0
 
 
+@pytest.mark.slow
 def test_fused_frame_graph_gives_the_numpy_stages_poses():
     """The ONNX runners' one-graph frame (calibration .. quaternions) against the same model
     step run unfused (float ONNX): calibrated performers, gait translation, a performer that
@@ -161,6 +162,7 @@ def test_engine_feeds_the_peer_the_root_sensor(reads_root):
     assert (moved > 1e-3) if reads_root else (moved < 1e-4), moved
 
 
+@pytest.mark.slow
 def test_two_threads_from_wide_rows_on_give_bit_equal_frames():
     """``--threads auto`` runs a frame of WIDE_ROWS or more performers on two threads. The
     poses must be the bits one thread gives (a replay never depends on the count), and

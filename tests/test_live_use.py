@@ -26,6 +26,8 @@ from websockets.sync.client import connect
 
 from live_fixtures import interrupt
 
+pytestmark = pytest.mark.slow   # every test here starts a server process
+
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent
 

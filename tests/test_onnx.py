@@ -83,6 +83,7 @@ def test_export_command(tmp_path, capsys):
     assert main(["export-onnx", "--checkpoint", str(tmp_path / "none.pt"), "--out", str(out)]) == 2
 
 
+@pytest.mark.slow
 def test_bench_model_command(capsys):
     assert main(["bench", "model", "--frames", "3", "--warmup", "1", "--performers", "1", "2",
                  "--json"]) == 0
@@ -103,6 +104,7 @@ def test_bench_server_reports_a_missing_module(monkeypatch, capsys):
     assert "server benchmark is not installed" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_int8_runner_is_quantized_and_close_to_float(exported, caplog):
     """``onnx-int8`` (the server's default) runs int8 matrix products: not bit-equal to the
     float graph, but close; its accuracy on real motion is checked in test_default_model."""

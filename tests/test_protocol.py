@@ -266,6 +266,7 @@ messages = st.dictionaries(keys, values | st.sampled_from(list(P.COMMAND_TYPES.v
                            max_size=6)
 
 
+@pytest.mark.slow
 @settings(max_examples=400, deadline=None)
 @given(messages, st.booleans())
 def test_fuzz_structured(msg, single):

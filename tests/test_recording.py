@@ -81,6 +81,7 @@ def test_fuzzed_records_never_raise_anything_else(tmp_path_factory, data):
     assert parser.feed(data, 0.0) == [] or parser.stats["samples"] > 0
 
 
+@pytest.mark.slow
 def test_live_session_replays_offline_bit_for_bit(tmp_path, ckpt):
     """A server fed by the replay input, calibrated over the WebSocket mid-run: re-running
     its recording through a fresh engine gives every recorded output exactly."""
@@ -182,6 +183,7 @@ def test_a_reloaded_calibration_is_in_the_recording(tmp_path, ckpt):
         assert a["local_quats"].tobytes() == b.local_quats.astype("<f4").tobytes()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
 def test_kill_stops_the_server_as_ctrl_c_does_and_the_recording_is_whole(tmp_path, sig):
     """``kill`` (SIGTERM: systemd, docker stop) or a closed terminal (SIGHUP) stops ``record

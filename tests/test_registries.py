@@ -138,6 +138,7 @@ def run_cli(*args, timeout=120):
                           text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args,needle", [
     (["--input", "udpp:port=9770"], "unknown input type 'udpp'; known: "),
     (["--input", "serial:port=9770"], "port: expected a serial device path"),
@@ -151,6 +152,7 @@ def test_mistakes_are_one_line(args, needle):
     assert len(lines) == 1 and needle in lines[0], r.stderr
 
 
+@pytest.mark.slow
 def test_busy_port_is_one_line(tmp_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

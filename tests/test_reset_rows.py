@@ -35,7 +35,8 @@ def _runner(name):
     return peer.make_stream
 
 
-@pytest.mark.parametrize("name", ["eager", "fast", "onnx", "transpose"])
+@pytest.mark.parametrize("name", ["eager", "fast", pytest.param("onnx", marks=pytest.mark.slow),
+                                  "transpose"])
 def test_restarted_row_equals_a_fresh_stream(name):
     make = _runner(name)
     x, meas, pose = random_inputs(3, 30, seed=4)

@@ -59,6 +59,7 @@ def test_udp_end_to_end():
     asyncio.run(main())
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/net/udp is Linux's")
 def test_udp_datagrams_the_kernel_drops_are_counted_and_every_one_accounted_for():
     """A step that holds the loop while sensors keep sending: the datagrams the kernel had
@@ -133,6 +134,7 @@ def test_config_overrides_conventions():
     asyncio.run(main())
 
 
+@pytest.mark.slow
 def test_slimevr_tracker_end_to_end():
     async def main():
         stop, task, port, got, config = await start_udp("slimevr")
@@ -203,6 +205,7 @@ def test_serial_line_through_pty_and_reconnect(tmp_path):
         socat.stop()
 
 
+@pytest.mark.slow
 @needs_socat
 def test_example_senders_are_accepted(tmp_path):
     """The three example scripts, run as processes for a second, each into its input."""

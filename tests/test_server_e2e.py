@@ -55,6 +55,7 @@ def udp_socket():
     return s
 
 
+@pytest.mark.slow
 def test_udp_input_to_websocket_and_vmc(tmp_path, ckpt):
     vmc_rx = udp_socket()
     vmc_rx.settimeout(10.0)
@@ -85,6 +86,7 @@ def test_udp_input_to_websocket_and_vmc(tmp_path, ckpt):
     assert "/VMC/Ext/Bone/Pos" in addresses or "/VMC/Ext/Root/Pos" in addresses
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("keep_warm", [True, False])
 def test_keep_warm_runs_the_model_before_each_frame_and_changes_no_pose(tmp_path, ckpt, keep_warm):
     """The server's default runner (the fused ONNX frame) with ``keep_warm``: one throwaway
@@ -109,6 +111,7 @@ def test_keep_warm_runs_the_model_before_each_frame_and_changes_no_pose(tmp_path
     assert (warm >= len(frames) // 2) if keep_warm else warm == 0, (warm, len(frames))
 
 
+@pytest.mark.slow
 def test_a_stalled_clients_frames_are_encoded_after_a_reading_clients(tmp_path, ckpt):
     """A client that stopped reading (positions subscribed, a 2 KiB receive window) must not
     delay a reading client's frames: once its backlog builds, its group is
@@ -158,6 +161,7 @@ def test_a_stalled_clients_frames_are_encoded_after_a_reading_clients(tmp_path, 
     assert all(len(client.frames(p)) >= N for p in range(n_perf))
 
 
+@pytest.mark.slow
 def test_osc_input(tmp_path, ckpt):
     async def send(server):
         await until(lambda: "osc" in server.input_addrs)
@@ -172,6 +176,7 @@ def test_osc_input(tmp_path, ckpt):
     check(client, rec, cfg, ckpt, N // 4)
 
 
+@pytest.mark.slow
 def test_osc_calibrate_and_yaw_reset_commands(tmp_path, ckpt):
     """/fip/<token>/calibrate over real UDP: the token maps to the performer whose sites map
     "<token>/<site>" (here performer 1, "alice"), and every WebSocket client sees the
@@ -227,6 +232,7 @@ def test_osc_calibrate_and_yaw_reset_commands(tmp_path, ckpt):
     assert sum(p.stats["malformed"] for p in server.parsers["osc"]) == 1
 
 
+@pytest.mark.slow
 def test_slimevr_input(tmp_path, ckpt):
     macs = [bytes([0x0A, 0x0B, 0x0C, 0x0D, 0x0E, i]) for i in range(6)]
     from fip_bridge.server.config import PerformerConfig, DEFAULT_MEASUREMENTS
@@ -262,6 +268,7 @@ def test_slimevr_input(tmp_path, ckpt):
     check(client, rec, cfg, ckpt, N // 4)
 
 
+@pytest.mark.slow
 @needs_socat
 def test_serial_line_input_through_a_pty(tmp_path, ckpt):
     socat = Socat(tmp_path)
@@ -286,6 +293,7 @@ def test_serial_line_input_through_a_pty(tmp_path, ckpt):
     check(client, rec, cfg, ckpt, N // 4)
 
 
+@pytest.mark.slow
 def test_replay_input_plays_a_recording_exactly(tmp_path, ckpt):
     async def send(server):
         await until(lambda: "replay" in server.input_addrs)
@@ -301,6 +309,7 @@ def test_replay_input_plays_a_recording_exactly(tmp_path, ckpt):
     assert np.isfinite([f["rotations"] for f in client.frames()]).all()
 
 
+@pytest.mark.slow
 def test_commands_apply_live_and_calibration_is_saved_and_reloaded(tmp_path, ckpt):
     from fip_bridge.outputs.protocol import Calibrate, SetMeasurements, Subscribe, YawReset
     cal_dir = tmp_path / "cal"
@@ -344,6 +353,7 @@ def test_commands_apply_live_and_calibration_is_saved_and_reloaded(tmp_path, ckp
     assert asyncio.run(again())["performers"][0]["calibrated"] is True
 
 
+@pytest.mark.slow
 def test_demo_command_prints_where_to_connect_and_streams(tmp_path, ckpt):
     import subprocess
     import sys

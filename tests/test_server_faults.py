@@ -67,6 +67,7 @@ async def serving(ckpt, send: int = 0, **kw):
         await server.stop()
 
 
+@pytest.mark.slow
 def test_site_drops_out_and_returns(ckpt):
     async def main():
         async with serving(ckpt) as (server, tx), WsClient(server.port) as c:
@@ -138,6 +139,7 @@ def test_hostile_clients_do_not_disturb_the_server(ckpt):
     check_wire(asyncio.run(main()))
 
 
+@pytest.mark.slow
 def test_a_slow_client_does_not_delay_the_others(ckpt):
     async def main():
         async with serving(ckpt, send=10_000, queue=8) as (server, tx):
@@ -166,6 +168,7 @@ def test_a_slow_client_does_not_delay_the_others(ckpt):
     assert len(seqs) > 50 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
 
 
+@pytest.mark.slow
 @needs_socat
 def test_serial_port_vanishes_and_comes_back(tmp_path, ckpt):
     import serial
@@ -239,6 +242,7 @@ async def memory_growth(ckpt, cycles: int, warmup: int = 30) -> tuple[list[int],
     return marks, server
 
 
+@pytest.mark.slow
 def test_connect_disconnect_cycles_do_not_grow_memory(ckpt):
     marks, server = asyncio.run(memory_growth(ckpt, 300))
     assert server.stats["clients_total"] == 330 and not server.clients

@@ -21,6 +21,7 @@ def table() -> shapes.BodyTable:
     return shapes.BodyTable.load()
 
 
+@pytest.mark.slow
 def test_loads_without_anny_or_training_tools():
     code = (
         "import sys\n"
@@ -141,6 +142,7 @@ def test_nearest_body_and_sample(table):
     assert torch.equal(s, table.sample(64, g2)) and s.min() >= 0 and s.max() < len(table)
 
 
+@pytest.mark.slow
 def test_build_bodies_with_anny(tmp_path):
     pytest.importorskip("anny")
     from fip_bridge.train.bodies import build_bodies

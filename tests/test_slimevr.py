@@ -213,6 +213,7 @@ def test_the_options_are_checked(key, value, needle):
     assert str(e.value).startswith(key)
 
 
+@pytest.mark.slow
 def test_serve_names_the_positions_it_cannot_place(tmp_path):
     """Live: ``fip-bridge serve`` with emulated trackers (another process) announcing, by the
     firmware's numbers, HIP, WAIST, LEFT_UPPER_LEG and RIGHT_THUMB_PROXIMAL (36): the hip is

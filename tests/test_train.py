@@ -65,6 +65,7 @@ def test_speed_augmentation_resamples_the_clip(dataset):
               progress=False)
 
 
+@pytest.mark.slow
 def test_body_mixing_poses_one_clips_upper_body_on_anothers_legs(dataset, tmp_path):
     """A mixed window is one clip's root, legs and body with another clip's upper body:
     every target comes from the clip its joint was taken from, a clip mixed with itself
@@ -120,6 +121,7 @@ def test_body_mixing_poses_one_clips_upper_body_on_anothers_legs(dataset, tmp_pa
     assert load_checkpoint(tmp_path / "mix.pt")[1]["body_mixing"] == 0.5
 
 
+@pytest.mark.slow
 def test_init_starts_from_a_checkpoint(dataset, tmp_path):
     """``--init``: the weights of a checkpoint, a fresh optimiser; another architecture is
     refused by name."""
@@ -137,6 +139,7 @@ def test_init_starts_from_a_checkpoint(dataset, tmp_path):
               init=str(tmp_path / "a.pt"), **TINY), progress=False, stop_after=1)
 
 
+@pytest.mark.slow
 def test_a_model_overfits_a_short_clip(dataset):
     torch.manual_seed(0)
     data = WindowData(dataset, "train")
@@ -153,6 +156,7 @@ def test_a_model_overfits_a_short_clip(dataset):
     assert float(loss["total"].detach()) < first / 10, (first, float(loss["total"]))
 
 
+@pytest.mark.slow
 def test_resume_continues_bit_for_bit(dataset, tmp_path):
     cfg = TrainConfig(epochs=6, **TINY)
     straight = train(dataset, tmp_path / "a.pt", cfg, progress=False)
@@ -170,6 +174,7 @@ def test_resume_continues_bit_for_bit(dataset, tmp_path):
     assert (tmp_path / "a.png").stat().st_size > 5_000
 
 
+@pytest.mark.slow
 def test_ddp_with_two_cpu_processes(dataset, tmp_path):
     out = tmp_path / "ddp.pt"
     env = dict(os.environ, OMP_NUM_THREADS="1")
@@ -183,6 +188,7 @@ def test_ddp_with_two_cpu_processes(dataset, tmp_path):
     assert extra["training"]["world_size"] == 2 and extra["training"]["step"] >= 1
 
 
+@pytest.mark.slow
 def test_compare_scores_models_on_the_same_sequences(dataset, tmp_path):
     from fip_bridge.train.compare import compare
     paths = []
@@ -202,6 +208,7 @@ def test_compare_scores_models_on_the_same_sequences(dataset, tmp_path):
     assert out["markdown"].count("\n") == len(out["rows"]) + 1
 
 
+@pytest.mark.slow
 def test_no_skeleton_supervision_trains_without_the_skeleton_loss(dataset, tmp_path):
     """Paper Table 3's "no skeleton supervision": the full model, the skeleton term left out
     of the loss it trains on (still reported, so the card can show what it costs)."""
@@ -220,6 +227,7 @@ def test_no_skeleton_supervision_trains_without_the_skeleton_loss(dataset, tmp_p
     assert extra["training"]["ablation"] == "no-skeleton-supervision"
 
 
+@pytest.mark.slow
 def test_bench_train_times_both_precisions():
     """``fip-bridge bench train`` prints float32 and bfloat16 step times and their ratio
     (the speed itself is the benchmark's to report, not this test's)."""
@@ -232,6 +240,7 @@ def test_bench_train_times_both_precisions():
     assert out["speedup_bf16"] > 0 and out["machine"]["torch_threads"] == 1
 
 
+@pytest.mark.slow
 def test_the_table_script_trains_every_stage_resumably_and_summarises(dataset, tmp_path):
     """``examples/train_table.sh`` (the card's same-budget table): stage 1 then the shipped
     model's fine-tunes, each from the previous stage, for FIP and the peer (two shards at

@@ -101,6 +101,7 @@ def test_training_noise_only_in_train_mode():
     assert torch.equal(run("joint_positions"), run("joint_positions"))
 
 
+@pytest.mark.slow
 def test_stream_equals_window_forward(model):
     """Step k runs the network over frames k-25..k, the frames before 0 being copies of
     frame 0 (the original's padding), and reports the window's frame 20, i.e. frame k-5."""
@@ -120,6 +121,7 @@ def test_stream_equals_window_forward(model):
             assert (value - ref[key][:, 20]).abs().max() < 1e-5, (k, key)
 
 
+@pytest.mark.slow
 def test_stream_delay_semantics(model):
     """Step k reports frame k-5 and already sees frame k (the future of what it reports);
     frames older than the window no longer matter."""
