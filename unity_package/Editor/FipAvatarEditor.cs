@@ -1,5 +1,6 @@
 // Inspector for FipAvatar: the usual fields, the bone mask labelled with joint and bone
-// names, whether frames arrive, and buttons for this avatar's performer.
+// names, while playing the performer chosen from the server's list, whether frames arrive
+// and the blend weight, and buttons for this avatar's performer.
 using UnityEditor;
 using UnityEngine;
 
@@ -24,6 +25,7 @@ namespace FipBridge.Unity.Editor
 
             var a = (FipAvatar)target;
             if (!Application.isPlaying) return;
+            PerformerPopup(a);
             EditorGUILayout.Space();
             EditorGUILayout.LabelField("Receiving", a.Receiving ? "yes, seq " + a.LastSeq + FlagText(a.LastFlags) : "no (" + a.whenStale + ")");
             EditorGUILayout.LabelField("Weight", a.Weight.ToString("F2") + (a.Weight > 0 && a.Weight < 1 ? " (blending)" : ""));
@@ -33,6 +35,29 @@ namespace FipBridge.Unity.Editor
             if (GUILayout.Button("Yaw reset")) a.YawReset();
             if (GUILayout.Button("Capture rest pose")) a.CaptureRestPose();
             EditorGUILayout.EndHorizontal();
+        }
+
+        /// <summary>While playing: the performer chosen from the server's list ("3: Alice"),
+        /// as the ids need not be 0, 1, 2; the Performer Id field above stays for edit mode.</summary>
+        static void PerformerPopup(FipAvatar a)
+        {
+            FipConnection c = a.Connection;
+            FipSession s = c == null ? null : c.Session;
+            int n = s == null ? 0 : s.PerformerCount;
+            if (n == 0) return;
+            var labels = new string[n];
+            int at = -1;
+            for (int i = 0; i < n; i++)
+            {
+                int id = s.PerformerIdAt(i);
+                PerformerInfo p = s.Performer(id);
+                labels[i] = id + ": " + (p == null || string.IsNullOrEmpty(p.Name) ? "performer " + id : p.Name);
+                if (id == a.performerId) at = i;
+            }
+            int chosen = EditorGUILayout.Popup("Performer", at, labels);
+            if (chosen == at || chosen < 0) return;
+            Undo.RecordObject(a, "Choose performer");
+            a.performerId = s.PerformerIdAt(chosen);
         }
 
         void MaskGUI(SerializedProperty mask)

@@ -68,6 +68,7 @@ namespace FipBridge
             bool hasRoot = false;
             FrameMessage newest = null;
             bool fresh = buffer != null && buffer.Sample(now, _local, out root, out hasRoot, out newest);
+            if (!fresh) Retargeter.ResetRootMotion();   // no motion while stale, none carried over the gap
             Receiving = fresh;
             if (fresh) { LastSeq = newest.Seq; LastFlags = newest.Flags; }
 

@@ -24,8 +24,20 @@ namespace FipBridge
         Vec3 Position { get; set; }
     }
 
+    /// <summary>Where the performer's translation goes.</summary>
+    public enum RootMotionTarget
+    {
+        /// <summary>The hips move within the avatar; its root stays (the default).</summary>
+        Hips,
+        /// <summary>The horizontal part is handed back as RootDelta, for the caller to move the
+        /// avatar's root (its transform, a CharacterController); the hips keep only the height.</summary>
+        Root,
+    }
+
     public class RetargetOptions
     {
+        /// <summary>With RootMotion: move the hips, or hand the horizontal motion back (RootDelta).</summary>
+        public RootMotionTarget RootMotionTo = RootMotionTarget.Hips;
         /// <summary>Swap left and right and reflect, for a mirror-image avatar (webcam style).</summary>
         public bool Mirror;
         /// <summary>Move the hips with the performer's root position (when the server sends it).</summary>
@@ -58,6 +70,19 @@ namespace FipBridge
         bool _hasSmoothed;
         Vec3 _smoothedRoot;
         double _avatarHips;
+        Vec3 _lastHorizontal;
+        bool _hasLastHorizontal;
+
+        /// <summary>A larger horizontal step in one frame is a reset (a server restart, a yaw
+        /// reset), not motion: the root is not moved for it.</summary>
+        public const double MaxRootStepMetres = 0.5;
+
+        /// <summary>With RootMotionTarget.Root: the world translation of the last Apply, for the
+        /// caller to add to the avatar's root (zero on the first frame and after a reset).</summary>
+        public Vec3 RootDelta { get; private set; }
+
+        /// <summary>The next Apply starts root motion afresh (no delta): after a gap in the stream.</summary>
+        public void ResetRootMotion() { _hasLastHorizontal = false; RootDelta = Vec3.Zero; }
 
         /// <param name="root">the avatar's root (the Animator's transform)</param>
         /// <param name="bones">24 bones in SMPL order; null where the rig has no such bone</param>
@@ -267,8 +292,21 @@ namespace FipBridge
                 _bones[j].Rotation = (rootRot * _smoothed[j] * _rest[j]).Normalized();
             }
 
+            RootDelta = Vec3.Zero;
             if (o.RootMotion && hasRoot && _bones[0] != null && (o.Mask == null || o.Mask.Length == 0 || o.Mask[0]))
-                _bones[0].Position = _root.Position + rootRot * (_smoothedRoot * RootScale(o, performerHips));
+            {
+                Vec3 hips = _smoothedRoot * RootScale(o, performerHips);
+                if (o.RootMotionTo == RootMotionTarget.Root)
+                {
+                    var horizontal = new Vec3(hips.X, 0, hips.Z);
+                    Vec3 step = _hasLastHorizontal ? horizontal - _lastHorizontal : Vec3.Zero;
+                    if (step.Length <= MaxRootStepMetres * RootScale(o, performerHips)) RootDelta = rootRot * step;
+                    _lastHorizontal = horizontal;
+                    _hasLastHorizontal = true;
+                    hips = new Vec3(0, hips.Y, 0);   // above the root, which the caller moves
+                }
+                _bones[0].Position = _root.Position + rootRot * hips;
+            }
 
             if (o.PlaceChildrenOfMissingBones) PlaceChildrenOfMissing(rootRot, o.Mask);
         }

@@ -24,6 +24,17 @@ namespace FipBridge.Unity
         CurrentPose,
     }
 
+    /// <summary>Where FipAvatar puts the performer's translation (with Root Motion on).</summary>
+    public enum FipRootMotionTarget
+    {
+        /// <summary>The hips move; the avatar's transform stays.</summary>
+        Hips,
+        /// <summary>The avatar's transform moves horizontally (the hips keep the height).</summary>
+        Transform,
+        /// <summary>A CharacterController is moved (collisions, slopes); the hips keep the height.</summary>
+        CharacterController,
+    }
+
     [AddComponentMenu("FIP Bridge/FIP Avatar")]
     [RequireComponent(typeof(Animator))]
     [DefaultExecutionOrder(ExecutionOrder)]
@@ -39,6 +50,10 @@ namespace FipBridge.Unity
         public RestPoseSource restPose = RestPoseSource.AvatarTPose;
         [Tooltip("Move the hips with the performer (when the server estimates translation).")]
         public bool rootMotion = true;
+        [Tooltip("Where the performer's walking goes: the hips, this transform, or a CharacterController (Move, with collisions).")]
+        public FipRootMotionTarget rootMotionTarget = FipRootMotionTarget.Hips;
+        [Tooltip("For Character Controller: the one to move (empty: the first on this object or its parents).")]
+        public CharacterController characterController;
         [Tooltip("Metres to avatar units for root motion; 0 = automatic from the hips heights.")]
         public float rootScale = 0f;
         [Tooltip("Extra smoothing time constant in seconds (0 = none; the interpolation already smooths jitter).")]
@@ -69,6 +84,12 @@ namespace FipBridge.Unity
         /// <summary>After Setup: how many bones were found, and which missing ones are virtual
         /// joints (their children placed through them), for the inspector.</summary>
         public string BonesSummary { get; private set; }
+
+        /// <summary>Raised on the main thread after each LateUpdate that wrote the pose (from
+        /// the stream, held or blending), root motion applied: for IK, cameras, game logic.</summary>
+        public event Action<FipAvatar> PoseUpdated;
+        [Tooltip("Invoked after each frame the pose is written (as the PoseUpdated event).")]
+        public UnityEngine.Events.UnityEvent onPoseUpdated = new UnityEngine.Events.UnityEvent();
 
         /// <summary>True while this performer's frames arrive: false once none came for the
         /// connection's staleTimeoutS, the link dropped, or the server stopped listing them.</summary>
@@ -190,6 +211,7 @@ namespace FipBridge.Unity
             _options.RootScale = rootScale;
             _options.SmoothingSeconds = smoothingSeconds;
             _options.Mask = boneMask;
+            _options.RootMotionTo = rootMotionTarget == FipRootMotionTarget.Hips ? RootMotionTarget.Hips : RootMotionTarget.Root;
         }
 
         /// <summary>What to put back: the bones we write; rotations and the hips only when no
@@ -228,6 +250,23 @@ namespace FipBridge.Unity
             _driver.Fallback = whenStale;
             _driver.BlendSeconds = blendSeconds;
             _wrote = _driver.Update(buffer, FipClient.Now, SmoothingDeltaTime, _options, offsets);
+            if (!_wrote) return;
+            MoveRoot(_retargeter.RootDelta);
+            var handler = PoseUpdated;
+            if (handler != null) handler(this);
+            onPoseUpdated.Invoke();
+        }
+
+        void MoveRoot(Vec3 delta)
+        {
+            if (delta.X == 0 && delta.Z == 0) return;
+            Vector3 d = FipUnityMath.ToUnity(delta);
+            if (rootMotionTarget == FipRootMotionTarget.CharacterController)
+            {
+                if (characterController == null) characterController = GetComponentInParent<CharacterController>();
+                if (characterController != null) { characterController.Move(d); return; }
+            }
+            transform.position = transform.position + d;
         }
 
         // Convenience for UI buttons: commands for this avatar's performer.

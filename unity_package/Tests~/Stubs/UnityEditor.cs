@@ -57,6 +57,7 @@ namespace UnityEditor
         public static bool PropertyField(SerializedProperty property, bool includeChildren, params GUILayoutOption[] options) { return false; }
         public static bool Foldout(bool foldout, string content) { return foldout; }
         public static bool Toggle(string label, bool value, params GUILayoutOption[] options) { return value; }
+        public static int Popup(string label, int selectedIndex, string[] displayedOptions, params GUILayoutOption[] options) { return selectedIndex; }
     }
 
     public static class Selection { public static GameObject activeGameObject { get { return null; } } }
@@ -65,6 +66,7 @@ namespace UnityEditor
     {
         public static T AddComponent<T>(GameObject gameObject) where T : Component { return null; }
         public static void RegisterCreatedObjectUndo(UnityEngine.Object objectToUndo, string name) { }
+        public static void RecordObject(UnityEngine.Object objectToUndo, string name) { }
     }
 
     public static class EditorUtility

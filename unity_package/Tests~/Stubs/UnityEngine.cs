@@ -7,6 +7,19 @@
 // is an obsolete error as there, so any use of it breaks the build; and with UNITY_WEBGL.
 using System;
 
+namespace UnityEngine.Events
+{
+    public class UnityEvent
+    {
+        readonly System.Collections.Generic.List<UnityEngine.Events.UnityAction> _listeners = new System.Collections.Generic.List<UnityAction>();
+        public void AddListener(UnityAction call) { _listeners.Add(call); }
+        public void RemoveListener(UnityAction call) { _listeners.Remove(call); }
+        public void Invoke() { for (int i = 0; i < _listeners.Count; i++) _listeners[i](); }
+    }
+
+    public delegate void UnityAction();
+}
+
 namespace UnityEngine
 {
     public class Object
@@ -27,6 +40,15 @@ namespace UnityEngine
         public Transform transform { get { return _gameObject != null ? _gameObject.transform : this as Transform; } }
         public GameObject gameObject { get { return _gameObject; } }
         public T GetComponent<T>() { return _gameObject == null ? default(T) : _gameObject.GetComponent<T>(); }
+        public T GetComponentInParent<T>()
+        {
+            for (Transform t = transform; t != null; t = t.parent)
+            {
+                T c = t.GetComponent<T>();
+                if (c != null) return c;
+            }
+            return default(T);
+        }
         public T[] GetComponentsInChildren<T>(bool includeInactive)
         {
             var found = new System.Collections.Generic.List<T>();
@@ -125,6 +147,23 @@ namespace UnityEngine
     }
 
     public class RuntimeAnimatorController : Object { }
+
+    public class Collider : Component { }
+
+    public enum CollisionFlags { None = 0, Sides = 1, Above = 2, Below = 4 }
+
+    /// <summary>Moves its transform by what Move is given (no collisions here) and records it.</summary>
+    public class CharacterController : Collider
+    {
+        /// <summary>Not Unity API: each Move's motion, for the tests.</summary>
+        public readonly System.Collections.Generic.List<Vector3> movesForTests = new System.Collections.Generic.List<Vector3>();
+        public CollisionFlags Move(Vector3 motion)
+        {
+            movesForTests.Add(motion);
+            transform.position = transform.position + motion;
+            return CollisionFlags.None;
+        }
+    }
 
     /// <summary>A Humanoid once tests fill humanBonesForTests (not Unity API), as Unity's
     /// avatar maps HumanBodyBones to the rig's transforms.</summary>

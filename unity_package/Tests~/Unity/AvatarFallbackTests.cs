@@ -247,6 +247,50 @@ namespace FipBridge.Tests.UnityLayer
             return q;
         }
 
+        static FrameMessage Walking(long seq)
+        {
+            var f = new FrameMessage { Performer = 0, Seq = seq, TimeUs = seq * 16667, Rotations = MsgPackTestsIdentity() };
+            f.HasRootPosition = true;
+            f.RootPosition = new Vec3(0.01 * seq, 0.95, 0);
+            return f;
+        }
+
+        [TestCase(FipRootMotionTarget.Transform)]
+        [TestCase(FipRootMotionTarget.CharacterController)]
+        public void RootMotionMovesTheTransformOrTheCharacterControllerAndPoseUpdatedFollows(FipRootMotionTarget target)
+        {
+            Vec3[] offsets = StaleOffsets();
+            Humanoid h = Build(offsets);
+            // The model is a child of the player object, which carries the CharacterController.
+            var player = new GameObject("Player");
+            CharacterController cc = player.AddComponent<CharacterController>();
+            h.Root.transform.SetParent(player.transform);
+            h.Avatar.rootMotionTarget = target;
+            h.Avatar.rootScale = 1f;
+            h.Avatar.blendSeconds = 0f;
+            int events = 0, unityEvents = 0;
+            h.Avatar.PoseUpdated += a => events++;
+            h.Avatar.onPoseUpdated.AddListener(() => unityEvents++);
+            Assert.That(h.Avatar.Setup(), Is.True);
+            var d = new Driven(h, offsets);
+            for (long seq = 1; seq <= 21; seq++)
+            {
+                d.Buffer.Push(Walking(seq), FipClient.Now);
+                Call(h.Avatar, "LateUpdate");
+            }
+            // 20 steps of 1 cm along x, on the avatar or on the player that carries the controller.
+            Transform moved = target == FipRootMotionTarget.CharacterController ? player.transform : h.Root.transform;
+            Assert.That(moved.position.x, Is.EqualTo(0.20f).Within(1e-4f));
+            Assert.That(cc.movesForTests.Count, Is.EqualTo(target == FipRootMotionTarget.CharacterController ? 20 : 0));
+            Assert.That(h.Bones[0].localPosition.x, Is.EqualTo(0f).Within(1e-4f), "the hips stay above the root");
+            Assert.That(h.Bones[0].position.y - h.Root.transform.position.y, Is.EqualTo(0.95f).Within(1e-4f));
+            Assert.That(events, Is.EqualTo(21));
+            Assert.That(unityEvents, Is.EqualTo(21));
+            Thread.Sleep(300);
+            for (int i = 0; i < 5; i++) Call(h.Avatar, "LateUpdate");   // stale, blended out at once: nothing written
+            Assert.That(events, Is.EqualTo(21), "no event while the Animator's pose stands");
+        }
+
         [Test]
         public void OnDisablePutsBackWhatTheAvatarMoved()
         {
