@@ -137,6 +137,7 @@ namespace FipBridge
             if (HandshakeProbe.Header(head, "Sec-WebSocket-Accept") != want)
                 throw new ConnectException(new ConnectDiagnosis { Failure = ConnectFailure.Other, Message = where + " answered the handshake with a wrong Sec-WebSocket-Accept: not a WebSocket server?" });
             socket.ReceiveTimeout = 0;   // from here the watchdog decides when silence is death
+            socket.SendTimeout = 1000;   // a command or close never blocks a caller for long
             return ws;
         }
 

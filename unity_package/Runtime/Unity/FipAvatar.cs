@@ -138,6 +138,15 @@ namespace FipBridge.Unity
         public bool Setup()
         {
             _setupTried = true;
+            if (_wrote && _retargeter != null)
+            {
+                // Set up again while driven: put the bones back first, so the new snapshot
+                // (what OnDisable and the blend-back return to) is the avatar's own pose.
+                SetOptions();
+                RestoreMasks(false);
+                _snapshot.Restore(_restoreRot, _restorePos);
+                _wrote = false;
+            }
             _animator = GetComponent<Animator>();
             if (_animator == null || !_animator.isHuman)
             {

@@ -300,8 +300,10 @@ namespace FipBridge.Tests.UnityLayer
             var d = new Driven(h, offsets);
             d.Frames(30, true);
             Assert.That(Distance(h.Bones[Head].localPosition, h.Pos[Head]), Is.GreaterThan(0.01));
+            Assert.That(h.Avatar.Setup(), Is.True, "set up again while driven");
+            d.Frames(5, true);
             Call(h.Avatar, "OnDisable");
-            AtRecordedPose(h, "after OnDisable");
+            AtRecordedPose(h, "after OnDisable (the snapshot is still the avatar's own pose)");
             Assert.That(h.Avatar.Weight, Is.EqualTo(0f));
             // Enabled again: the stream blends in from here rather than popping.
             Call(h.Avatar, "OnEnable");
