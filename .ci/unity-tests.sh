@@ -4,7 +4,8 @@
 # UnityEngine / UnityEditor stubs in unity_package/Tests~/Stubs, all with -warnaserror, three
 # times: as for Unity 2021.3, with UNITY_2023_1_OR_NEWER (Unity 6: FindObjectOfType is an
 # obsolete error there) and with UNITY_WEBGL (the WebGL guard); the Network Pose sample's
-# Netcode half against a Netcode stub. Run the NUnit tests (Core, and the Unity layer against
+# Netcode half against a Netcode stub, and the Unity Test Framework assembly (Tests/Runtime).
+# Run the NUnit tests (Core, and the Unity layer against
 # the stubs), including the live ones against two real `fip-bridge demo` servers on 127.0.0.1
 # (started and stopped here by pid): one next to a Python client recording the same frames,
 # one that the liveness test freezes with SIGSTOP; the stale-frames and connect-error tests
@@ -69,6 +70,10 @@ done
     -r:"$OUT/FipBridge.Unity.dll" -r:"$OUT/Unity.Netcode.Runtime.dll" $(src "$PKG/Samples~/NetworkPose")
 "${MCS[@]}" -out:"$OUT/FipBridge.Tests.dll" -r:"$OUT/FipBridge.Core.dll" -r:"$NUNIT" \
     $(src "$PKG/Tests~/Core" "$PKG/Tests~/Live")
+# The Unity Test Framework tests (Tests/Runtime, for a project that opens the package in Unity):
+# compiled against the stubs; Unity's Test Runner runs them, not this script.
+"${MCS[@]}" -define:UNITY_INCLUDE_TESTS -out:"$OUT/FipBridge.Tests.Runtime.dll" -r:"$OUT/UnityEngine.dll" -r:"$OUT/FipBridge.Core.dll" \
+    -r:"$OUT/FipBridge.Unity.dll" -r:"$NUNIT" $(src "$PKG/Tests/Runtime")
 "${MCS[@]}" -target:exe -out:"$OUT/WholeProcess.exe" -r:"$OUT/FipBridge.Core.dll" $(src "$PKG/Tests~/Alloc")
 "${MCS[@]}" -out:"$OUT/FipBridge.UnityTests.dll" -r:"$OUT/FipBridge.Core.dll" -r:"$OUT/FipBridge.Unity.dll" \
     -r:"$OUT/UnityEngine.dll" -r:"$NUNIT" $(src "$PKG/Tests~/Unity")

@@ -22,6 +22,9 @@ IMPORTERS = {".cs": "MonoImporter", ".asmdef": "AssemblyDefinitionImporter",
 # Assemblies of other packages a sample may reference, with the package whose presence its
 # asmdef must test in versionDefines (the code using them sits under that define).
 OPTIONAL_REFERENCES = {"Unity.Netcode.Runtime": "com.unity.netcode.gameobjects"}
+# The Unity Test Framework's assemblies: allowed in a test assembly (UNITY_INCLUDE_TESTS, compiled
+# only for a project that lists the package in "testables").
+TEST_REFERENCES = {"UnityEngine.TestRunner", "UnityEditor.TestRunner"}
 MONO_EXTRA = ("  serializedVersion: 2\n  defaultReferences: []\n  executionOrder: 0\n"
               "  icon: {instanceID: 0}\n")
 
@@ -108,6 +111,8 @@ def check(pkg: Path, write: bool) -> list[str]:
                 continue
             if OPTIONAL_REFERENCES.get(ref) in guarded:
                 continue   # another package's assembly, used only under its version define
+            if ref in TEST_REFERENCES and "UNITY_INCLUDE_TESTS" in d.get("defineConstraints", []):
+                continue
             errors.append(f"{path.name}: reference {ref} is not in the package"
                           + (f" (allowed with a versionDefines entry for {OPTIONAL_REFERENCES[ref]})" if ref in OPTIONAL_REFERENCES else ""))
         rel = path.relative_to(pkg).as_posix()

@@ -30,6 +30,7 @@ namespace UnityEngine
 #endif
         public static T FindObjectOfType<T>() where T : Object { return null; }
         public static T FindFirstObjectByType<T>() where T : Object { return null; }
+        public static void Destroy(Object obj) { }
     }
 
     /// <summary>Components live on a GameObject (as in Unity) when made by AddComponent; one
@@ -114,6 +115,14 @@ namespace UnityEngine
             _parent._children.Insert(0, this);
         }
 
+        public void SetParent(Transform p, bool worldPositionStays)
+        {
+            if (worldPositionStays) { SetParent(p); return; }
+            if (_parent != null) _parent._children.Remove(this);
+            _parent = p;
+            if (p != null) p._children.Add(this);
+        }
+
         /// <summary>Keeps the world pose, as Unity's default does.</summary>
         public void SetParent(Transform p)
         {
@@ -183,18 +192,46 @@ namespace UnityEngine
 
     public class Avatar : Object
     {
+        public bool isValid { get { return true; } }
+        public bool isHuman { get { return humanDescriptionForTests.human != null; } }
         /// <summary>Not Unity API: what humanDescription returns (the import's stored T-pose).</summary>
         public HumanDescription humanDescriptionForTests;
         public HumanDescription humanDescription { get { return humanDescriptionForTests; } }
     }
 
-    public struct HumanDescription { public SkeletonBone[] skeleton; }
+    public struct HumanDescription
+    {
+        public HumanBone[] human;
+        public SkeletonBone[] skeleton;
+        public float upperArmTwist, lowerArmTwist, upperLegTwist, lowerLegTwist, armStretch, legStretch, feetSpacing;
+        public bool hasTranslationDoF;
+    }
+
+    public struct HumanBone
+    {
+        public string boneName;
+        public string humanName;
+        public HumanLimit limit;
+    }
+
+    public struct HumanLimit { public bool useDefaultValues; }
 
     public struct SkeletonBone
     {
         public string name;
         public Vector3 position;
         public Quaternion rotation;
+        public Vector3 scale;
+    }
+
+    public static class AvatarBuilder
+    {
+        public static Avatar BuildHumanAvatar(GameObject go, HumanDescription humanDescription) { return new Avatar { humanDescriptionForTests = humanDescription }; }
+    }
+
+    public class WaitForSecondsRealtime
+    {
+        public WaitForSecondsRealtime(float time) { }
     }
 
     // Values as in Unity (UpperChest was added last).
@@ -211,6 +248,8 @@ namespace UnityEngine
     {
         public float x, y, z;
         public Vector3(float x, float y, float z) { this.x = x; this.y = y; this.z = z; }
+        public static Vector3 zero { get { return new Vector3(0, 0, 0); } }
+        public static Vector3 one { get { return new Vector3(1, 1, 1); } }
         public static Vector3 operator +(Vector3 a, Vector3 b) { return new Vector3(a.x + b.x, a.y + b.y, a.z + b.z); }
         public static Vector3 operator -(Vector3 a, Vector3 b) { return new Vector3(a.x - b.x, a.y - b.y, a.z - b.z); }
     }
@@ -252,6 +291,7 @@ namespace UnityEngine
         static Time() { timeScale = 1f; }
         public static float deltaTime { get { return unscaledDeltaTimeForTests * timeScale; } }
         public static float unscaledDeltaTime { get { return unscaledDeltaTimeForTests; } }
+        public static float realtimeSinceStartup { get { return (float)System.Diagnostics.Stopwatch.GetTimestamp() / System.Diagnostics.Stopwatch.Frequency; } }
     }
     public static class Application { public static bool isPlaying { get { return false; } } }
 
@@ -302,4 +342,11 @@ namespace UnityEngine
 
     [AttributeUsage(AttributeTargets.Class, AllowMultiple = true)]
     public sealed class RequireComponent : Attribute { public RequireComponent(Type requiredComponent) { } }
+}
+
+namespace UnityEngine.TestTools
+{
+    /// <summary>A coroutine test Unity's Test Runner steps through frames (compiled here, not run).</summary>
+    [AttributeUsage(AttributeTargets.Method)]
+    public sealed class UnityTestAttribute : Attribute { }
 }
