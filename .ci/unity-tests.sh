@@ -5,12 +5,13 @@
 # times: as for Unity 2021.3, with UNITY_2023_1_OR_NEWER (Unity 6: FindObjectOfType is an
 # obsolete error there) and with UNITY_WEBGL (the WebGL guard); the Network Pose sample's
 # Netcode half against a Netcode stub, and the Unity Test Framework assembly (Tests/Runtime).
-# Run the NUnit tests (Core, and the Unity layer against
-# the stubs), including the live ones against two real `fip-bridge demo` servers on 127.0.0.1
-# (started and stopped here by pid): one next to a Python client recording the same frames,
-# one that the liveness test freezes with SIGSTOP; the stale-frames and connect-error tests
-# start their own (FIP_LIVE_DEMO): frozen, killed and restarted, and one with --token.
-# Checks the release files (unity_package/Tools~/release.py check) and packs the tarball. Prints the measured
+# Run the NUnit tests (Core, and the Unity layer against the stubs), including the live ones
+# against two real `fip-bridge demo` servers on 127.0.0.1 (started and stopped here by pid):
+# one next to a Python client recording the same frames, one that the liveness test freezes
+# with SIGSTOP; the stale-frames and connect-error tests start their own (FIP_LIVE_DEMO):
+# frozen, killed and restarted, and one with --token. Measures the whole process's garbage per
+# frame under mono's log profiler (Tests~/Alloc, <= 64 B). Checks the release files
+# (unity_package/Tools~/release.py check) and packs the tarball. Prints the measured
 # allocation, liveness, connect-error and pose-codec lines, then "C# tests: N passed, N
 # failed"; fails if any failed or none ran.
 set -euo pipefail
