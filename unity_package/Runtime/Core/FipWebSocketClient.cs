@@ -160,6 +160,7 @@ namespace FipBridge
         void Run(int gen)
         {
             int attempt = 0;
+            var buffers = new WebSocketBuffers(MaxMessageBytes);   // this thread's, for all its reconnects
             while (!_stopping && Current(gen))
             {
                 SetState(ConnectionState.Connecting, gen);
@@ -167,7 +168,7 @@ namespace FipBridge
                 bool opened = false;
                 try
                 {
-                    ws = RawWebSocket.Connect(Uri, ConnectTimeoutSeconds, MaxMessageBytes);
+                    ws = RawWebSocket.Connect(Uri, ConnectTimeoutSeconds, buffers);
                     lock (_stateLock)
                     {
                         if (!Current(gen) || _stopping) { ws.Dispose(); break; }

@@ -26,6 +26,19 @@ namespace FipBridge
 
     public enum ReceiveResult { Binary, Text, Control, Closed, TooBig }
 
+    /// <summary>A connection's buffers, made once and reused by each reconnect (a 1 MiB cap
+    /// would otherwise cost 2 MiB of garbage per connect). One connection at a time.</summary>
+    public sealed class WebSocketBuffers
+    {
+        public readonly byte[] In, Message, Out;
+        public WebSocketBuffers(int maxMessageBytes)
+        {
+            Message = new byte[maxMessageBytes];
+            In = new byte[maxMessageBytes + 14];   // one whole frame of the largest message fits
+            Out = new byte[14 + Protocol.MaxClientMessageBytes];
+        }
+    }
+
     public sealed class RawWebSocket : IDisposable
     {
         const string Guid = "258EAFA5-E914-47DA-95CA-C5AB0DC85B11";
@@ -37,7 +50,7 @@ namespace FipBridge
         int _messageLength;
         bool _fragmented, _fragmentedText;
         readonly object _sendLock = new object();
-        readonly byte[] _out = new byte[14 + Protocol.MaxClientMessageBytes];
+        readonly byte[] _out;
         readonly byte[] _mask = new byte[4];
         readonly RandomNumberGenerator _rng = RandomNumberGenerator.Create();
         volatile bool _closeSent;
@@ -48,17 +61,24 @@ namespace FipBridge
         public int CloseStatus { get; private set; }
         public string CloseReason { get; private set; }
 
-        RawWebSocket(Socket socket, Stream tls, int maxMessageBytes)
+        RawWebSocket(Socket socket, Stream tls, WebSocketBuffers b)
         {
             _socket = socket;
             _tls = tls;
-            _message = new byte[maxMessageBytes];
-            _in = new byte[maxMessageBytes + 14];   // one whole frame of the largest message fits
+            _message = b.Message;
+            _in = b.In;
+            _out = b.Out;
         }
 
         /// <summary>Open ws:// or wss:// (the token in the query): TCP, TLS, the handshake, all
         /// within timeoutS. Throws ConnectException with the reason.</summary>
         public static RawWebSocket Connect(Uri uri, double timeoutS, int maxMessageBytes)
+        {
+            return Connect(uri, timeoutS, new WebSocketBuffers(maxMessageBytes));
+        }
+
+        /// <summary>As above, in buffers of the caller's (reused across reconnects).</summary>
+        public static RawWebSocket Connect(Uri uri, double timeoutS, WebSocketBuffers buffers)
         {
             string where = uri.Host + ":" + uri.Port;
             int ms = (int)Math.Max(100, timeoutS * 1000);
@@ -73,7 +93,7 @@ namespace FipBridge
                 var socket = new Socket(address.AddressFamily, SocketType.Stream, ProtocolType.Tcp) { NoDelay = true };
                 error = TcpConnect(socket, new IPEndPoint(address, uri.Port), ms - (int)clock.ElapsedMilliseconds);
                 if (error != SocketError.Success) { socket.Close(); continue; }
-                try { return Handshake(socket, uri, where, Math.Max(100, ms - (int)clock.ElapsedMilliseconds), maxMessageBytes); }
+                try { return Handshake(socket, uri, where, Math.Max(100, ms - (int)clock.ElapsedMilliseconds), buffers); }
                 catch (Exception) { socket.Close(); throw; }
             }
             throw new ConnectException(HandshakeProbe.FromSocketError(error, where, uri.Port, uri.Host));
@@ -92,7 +112,7 @@ namespace FipBridge
             catch (SocketException e) { return e.SocketErrorCode; }
         }
 
-        static RawWebSocket Handshake(Socket socket, Uri uri, string where, int ms, int maxMessageBytes)
+        static RawWebSocket Handshake(Socket socket, Uri uri, string where, int ms, WebSocketBuffers buffers)
         {
             Stream tls = null;
             socket.ReceiveTimeout = ms;
@@ -112,7 +132,7 @@ namespace FipBridge
                     ssl.AuthenticateAsClient(uri.DnsSafeHost);
                     tls = ssl;
                 }
-                ws = new RawWebSocket(socket, tls, maxMessageBytes);
+                ws = new RawWebSocket(socket, tls, buffers);
                 ws.Write(Encoding.ASCII.GetBytes(request));
                 head = ws.ReadHead();
             }
