@@ -61,6 +61,8 @@ namespace FipBridge.Unity
         public FipSession Session { get { return _client == null ? null : _client.Session; } }
         public ConnectionState State { get { return _client == null ? ConnectionState.Stopped : _client.State; } }
         public string LastError { get { return _client == null ? _configError : _client.Socket.LastError; } }
+        /// <summary>Why the last connect failed (token, path, refused, unreachable ...), for your own UI.</summary>
+        public ConnectFailure LastFailure { get { return _client == null ? ConnectFailure.None : _client.Socket.LastFailure; } }
         string _configError = "";
         /// <summary>Seconds since the server last sent anything (0 when not connected).</summary>
         public double SecondsSinceLastMessage { get { return _client == null || State != ConnectionState.Connected ? 0 : _client.Socket.SecondsSinceLastMessage; } }

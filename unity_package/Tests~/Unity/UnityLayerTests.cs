@@ -149,6 +149,25 @@ namespace FipBridge.Tests.UnityLayer
         }
 
         [Test]
+        public void TheInspectorsErrorSaysNothingListens()
+        {
+            var c = new FipConnection { url = RefusedUrl() };
+            c.Connect();
+            try
+            {
+                var end = DateTime.UtcNow.AddSeconds(10);
+                while (c.LastFailure != ConnectFailure.Refused)
+                {
+                    if (DateTime.UtcNow > end) Assert.Fail("no Refused after 10 s: " + c.LastError);
+                    System.Threading.Thread.Sleep(20);
+                }
+                StringAssert.StartsWith("nothing is listening on 127.0.0.1:", c.LastError);
+            }
+            finally { c.Disconnect(); }
+            Assert.That(c.LastFailure, Is.EqualTo(ConnectFailure.None), "no client, no failure");
+        }
+
+        [Test]
         public void TheWebGlGuardSaysWhy()
         {
             // The guard itself is compiled with UNITY_WEBGL by .ci/unity-tests.sh; its message:
