@@ -233,6 +233,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         bar = tqdm(total=total, initial=step, unit="step", dynamic_ncols=True,
                    desc=f"train {cfg.arch}/{cfg.ablation}")
     t0, running, last, first = time.monotonic() - elapsed, {}, {}, step
+    plotted = [-1]   # len(history) the PNG shows: it changes only at epoch ends
 
     def save() -> None:
         if rank != 0:
@@ -246,7 +247,9 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
                     "generator": gen.get_state(), "torch_rng": torch.get_rng_state(), "history": json.dumps(history),
                     "config": json.dumps(asdict(cfg)), "elapsed": time.monotonic() - t0}, tmp)
         os.replace(tmp, state_path)
-        _plot(history, out.with_suffix(".png"), f"{cfg.arch} {cfg.ablation}")
+        if len(history) != plotted[0]:   # redrawing an unchanged plot cost 0.8 s a checkpoint
+            _plot(history, out.with_suffix(".png"), f"{cfg.arch} {cfg.ablation}")
+            plotted[0] = len(history)
 
     while step < total:
         for g in opt.param_groups:
