@@ -181,8 +181,8 @@ def test_cli_checks_writes_and_evaluates_a_renamed_rig(tmp_path):
     scores = []
     for src, extra in ((orig, []), (renamed, []), (renamed, ["--joint-map", str(jmap)])):
         r = subprocess.run(cli + ["evaluate", "--checkpoint", "default", "--source", str(src),
-                                  "--json", "--quiet", *extra], capture_output=True, text=True,
-                           timeout=300)
+                                  "--json", "--quiet", "--runner", "fast", *extra],
+                           capture_output=True, text=True, timeout=300)   # fast: ~4x eager
         assert r.returncode == 0, r.stderr[-2000:]
         scores.append(json.loads(r.stdout))
     for s in scores[1:]:

@@ -158,10 +158,12 @@ def test_a_model_overfits_a_short_clip(dataset):
 
 @pytest.mark.slow
 def test_resume_continues_bit_for_bit(dataset, tmp_path):
-    cfg = TrainConfig(epochs=6, **TINY)
+    """Stopped after 3 of 32 steps (mid-epoch, 16 steps an epoch), resumed across the epoch
+    end to the last step: the same weights as a run straight through."""
+    cfg = TrainConfig(epochs=2, **TINY)
     straight = train(dataset, tmp_path / "a.pt", cfg, progress=False)
     half = train(dataset, tmp_path / "b.pt", cfg, progress=False, stop_after=3)
-    assert not half["done"]
+    assert not half["done"] and half["step"] == 3 < straight["step"] // 2   # mid-epoch 1
     resumed = train(dataset, tmp_path / "b.pt", cfg, progress=False, resume=True)
     assert resumed["done"] and resumed["step"] == straight["step"]
     a, _, extra = load_checkpoint(tmp_path / "a.pt")
