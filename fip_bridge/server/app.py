@@ -43,7 +43,7 @@ WRITE_LIMIT = 16 * 1024
 WARM_LEAD_S = 0.004   # keep_warm runs this long before a frame: the loop's timers wake up to ~1.5 ms late
 # keep_warm pays for one or two performers only: a one-row frame reads each weight once, so a
 # cold cache costs it most (server median -29% at 1, -4% at 2); at 8 and 32 the batch's own
-# work hides the misses (no gain, and a spare run that can delay a frame: README, "Measured")
+# work hides the misses (no gain, and a spare run that can delay a frame: docs/benchmarks.md)
 WARM_MAX_PERFORMERS = 2
 
 

@@ -129,7 +129,7 @@ class FusedFrameRunner:
         """One throwaway run of the graph for one performer, to bring its weights back into
         the cache just before a frame is due (the server's ``keep_warm``). After the 16 ms
         between frames they are gone: one performer's frame took 0.85 ms, 0.36 ms back to
-        back and 0.50 ms 0.5-2 ms after a warm run (README, "Measured"). Nothing is kept, so no
+        back and 0.50 ms 0.5-2 ms after a warm run (docs/benchmarks.md). Nothing is kept, so no
         pose or state changes."""
         if self._ort.feeds is None:
             raise RuntimeError("FusedFrameRunner.warm before reset")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-# The frame's stages, in order (README "Measured" names them the same):
+# The frame's stages, in order (docs/benchmarks.md names them the same):
 STAGES = (
     "handoff",        # last sample of the frame ingested -> the step starts (loop wake-up)
     "assemble",       # the batch's latest samples read out, site states, pacing
