@@ -77,7 +77,7 @@ done
     -r:"$OUT/FipBridge.Unity.dll" -r:"$NUNIT" $(src "$PKG/Tests/Runtime")
 "${MCS[@]}" -target:exe -out:"$OUT/WholeProcess.exe" -r:"$OUT/FipBridge.Core.dll" $(src "$PKG/Tests~/Alloc")
 "${MCS[@]}" -out:"$OUT/FipBridge.UnityTests.dll" -r:"$OUT/FipBridge.Core.dll" -r:"$OUT/FipBridge.Unity.dll" \
-    -r:"$OUT/UnityEngine.dll" -r:"$NUNIT" $(src "$PKG/Tests~/Unity")
+    -r:"$OUT/FipBridge.Samples.dll" -r:"$OUT/UnityEngine.dll" -r:"$NUNIT" $(src "$PKG/Tests~/Unity")
 
 # The live server: the shipped model if installed, else the real architecture with random
 # weights (the wire does not care what the network learned).

@@ -11,6 +11,7 @@ using System.Threading;
 using FipBridge.Unity;
 using NUnit.Framework;
 using UnityEngine;
+using Humanoid = FipBridge.Tests.UnityLayer.StubHumanoid.Humanoid;
 
 namespace FipBridge.Tests.UnityLayer
 {
@@ -18,45 +19,6 @@ namespace FipBridge.Tests.UnityLayer
     public class AvatarFallbackTests
     {
         const int Neck = 12, Head = 15, LeftElbow = 18;
-
-        sealed class Humanoid
-        {
-            public GameObject Root;
-            public Animator Animator;
-            public FipAvatar Avatar;
-            public Transform[] Bones = new Transform[24];
-            public Quaternion[] Rot = new Quaternion[24];
-            public Vector3[] Pos = new Vector3[24];
-        }
-
-        /// <summary>A rig on the protocol's canonical skeleton (Unity convention), without Neck
-        /// and the hand ends, each bone under its nearest present ancestor.</summary>
-        static Humanoid Build(Vec3[] offsets)
-        {
-            var h = new Humanoid { Root = new GameObject("Avatar") };
-            h.Animator = h.Root.AddComponent<Animator>();
-            var world = new Vec3[24];
-            for (int j = 0; j < 22; j++)
-            {
-                int p = Protocol.Parents[j];
-                world[j] = p < 0 ? offsets[j] : world[p] + offsets[j];
-                if (j == Neck) continue;
-                int a = p;
-                while (a >= 0 && h.Bones[a] == null) a = Protocol.Parents[a];
-                var t = new GameObject(Protocol.HumanoidBones[j]).transform;
-                t.SetParent(a < 0 ? h.Root.transform : h.Bones[a]);
-                t.position = FipUnityMath.ToUnity(world[j]);
-                h.Bones[j] = t;
-                h.Animator.humanBonesForTests[(HumanBodyBones)Enum.Parse(typeof(HumanBodyBones), Protocol.HumanoidBones[j])] = t;
-            }
-            // A prop with a bone's name must never be taken for the bone (bones come from the Animator).
-            new GameObject("Head").transform.SetParent(h.Root.transform);
-            h.Avatar = h.Root.AddComponent<FipAvatar>();
-            h.Avatar.restPose = RestPoseSource.CurrentPose;
-            for (int j = 0; j < 24; j++)
-                if (h.Bones[j] != null) { h.Rot[j] = h.Bones[j].localRotation; h.Pos[j] = h.Bones[j].localPosition; }
-            return h;
-        }
 
         static void Call(object o, string method)
         {
@@ -115,33 +77,18 @@ namespace FipBridge.Tests.UnityLayer
         [Test]
         public void SetupFindsTheBonesThroughTheAnimator()
         {
-            Vec3[] offsets = StaleOffsets();
-            Humanoid h = Build(offsets);
+            Vec3[] offsets = StubHumanoid.CanonicalOffsets();
+            Humanoid h = StubHumanoid.Build(offsets);
             Assert.That(h.Avatar.Setup(), Is.True);
             StringAssert.StartsWith("21 of 22 bones", h.Avatar.BonesSummary);
             StringAssert.Contains("virtual joints: Neck", h.Avatar.BonesSummary);
         }
 
-        static Vec3[] StaleOffsets()
-        {
-            var hello = (HelloMessage)ProtocolDecoder.Decode(System.IO.File.ReadAllBytes(System.IO.Path.Combine(VectorsDir(), "hello.msgpack")));
-            return hello.RestOffsets;
-        }
-
-        static string VectorsDir()
-        {
-            string env = Environment.GetEnvironmentVariable("FIP_VECTORS");
-            if (!string.IsNullOrEmpty(env)) return env;
-            for (var d = new System.IO.DirectoryInfo(Environment.CurrentDirectory); d != null; d = d.Parent)
-                if (System.IO.Directory.Exists(System.IO.Path.Combine(d.FullName, "protocol/vectors"))) return System.IO.Path.Combine(d.FullName, "protocol/vectors");
-            throw new System.IO.DirectoryNotFoundException("protocol/vectors; set FIP_VECTORS");
-        }
-
         [Test]
         public void WithoutAControllerStaleFramesBlendBackToThePoseTheAvatarHad()
         {
-            Vec3[] offsets = StaleOffsets();
-            Humanoid h = Build(offsets);
+            Vec3[] offsets = StubHumanoid.CanonicalOffsets();
+            Humanoid h = StubHumanoid.Build(offsets);
             Assert.That(h.Avatar.Setup(), Is.True);
             h.Avatar.blendSeconds = 0.1f;   // 6 frames at 60 Hz
             var d = new Driven(h, offsets);
@@ -163,8 +110,8 @@ namespace FipBridge.Tests.UnityLayer
         [Test]
         public void WithAControllerTheBlendEndsOnTheAnimatorsPoseAndPlacedBonesGoBack()
         {
-            Vec3[] offsets = StaleOffsets();
-            Humanoid h = Build(offsets);
+            Vec3[] offsets = StubHumanoid.CanonicalOffsets();
+            Humanoid h = StubHumanoid.Build(offsets);
             h.Animator.runtimeAnimatorController = new RuntimeAnimatorController();
             Assert.That(h.Avatar.Setup(), Is.True);
             h.Avatar.blendSeconds = 0.1f;
@@ -184,8 +131,8 @@ namespace FipBridge.Tests.UnityLayer
         [Test]
         public void HoldKeepsTheLastPoseWhileTheAnimatorWrites()
         {
-            Vec3[] offsets = StaleOffsets();
-            Humanoid h = Build(offsets);
+            Vec3[] offsets = StubHumanoid.CanonicalOffsets();
+            Humanoid h = StubHumanoid.Build(offsets);
             h.Animator.runtimeAnimatorController = new RuntimeAnimatorController();
             Assert.That(h.Avatar.Setup(), Is.True);
             h.Avatar.whenStale = StaleFallback.Hold;
@@ -207,8 +154,8 @@ namespace FipBridge.Tests.UnityLayer
         {
             // The Avatar's stored T-pose is by name. A prop named like the left elbow sits first
             // in the hierarchy; the model stands with that elbow bent. Only the bone is posed.
-            Vec3[] offsets = StaleOffsets();
-            Humanoid h = Build(offsets);
+            Vec3[] offsets = StubHumanoid.CanonicalOffsets();
+            Humanoid h = StubHumanoid.Build(offsets);
             var skeleton = new List<SkeletonBone>();
             for (int j = 0; j < 24; j++)
                 if (h.Bones[j] != null) skeleton.Add(new SkeletonBone { name = h.Bones[j].name, rotation = h.Rot[j], position = h.Pos[j] });
@@ -259,8 +206,8 @@ namespace FipBridge.Tests.UnityLayer
         [TestCase(FipRootMotionTarget.CharacterController)]
         public void RootMotionMovesTheTransformOrTheCharacterControllerAndPoseUpdatedFollows(FipRootMotionTarget target)
         {
-            Vec3[] offsets = StaleOffsets();
-            Humanoid h = Build(offsets);
+            Vec3[] offsets = StubHumanoid.CanonicalOffsets();
+            Humanoid h = StubHumanoid.Build(offsets);
             // The model is a child of the player object, which carries the CharacterController.
             var player = new GameObject("Player");
             CharacterController cc = player.AddComponent<CharacterController>();
@@ -294,8 +241,8 @@ namespace FipBridge.Tests.UnityLayer
         [Test]
         public void OnDisablePutsBackWhatTheAvatarMoved()
         {
-            Vec3[] offsets = StaleOffsets();
-            Humanoid h = Build(offsets);
+            Vec3[] offsets = StubHumanoid.CanonicalOffsets();
+            Humanoid h = StubHumanoid.Build(offsets);
             Assert.That(h.Avatar.Setup(), Is.True);
             var d = new Driven(h, offsets);
             d.Frames(30, true);
