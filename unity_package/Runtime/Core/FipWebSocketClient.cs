@@ -2,7 +2,8 @@
 // into reused buffers, with reconnect and exponential backoff (servers restart; the avatar
 // should resume by itself). It only moves whole binary messages; decoding and state live in
 // FipSession. No per-frame garbage on any thread: the receive thread blocks in Socket.Receive,
-// the watchdog thread sleeps; no tasks, timers or cancellation registrations per message.
+// the watchdog thread waits on an event (Stop ends the wait); no tasks, timers or cancellation
+// registrations per message.
 // Liveness: TCP can take minutes to notice a dead peer (Wi-Fi drop, a suspended headset, a
 // frozen server), so the watchdog aborts the connection when nothing has arrived for
 // LivenessTimeoutSeconds (the server answers the heartbeat's pings, so even an idle server
@@ -64,7 +65,7 @@ namespace FipBridge
         volatile ConnectFailure _lastFailure = ConnectFailure.None;
         volatile bool _stopping;
         readonly Random _random = new Random();
-        readonly AutoResetEvent _wake = new AutoResetEvent(false);   // Stop ends a backoff wait early
+        readonly ManualResetEvent _stopSignal = new ManualResetEvent(false);   // Stop wakes both threads at once
         Thread _thread, _watchdog;
         long _connects, _oversized, _textMessages, _livenessTimeouts;
         long _lastMessageTicks = System.Diagnostics.Stopwatch.GetTimestamp();
@@ -123,6 +124,7 @@ namespace FipBridge
         {
             if (_thread != null) return;
             _stopping = false;
+            _stopSignal.Reset();
             int gen = Interlocked.Increment(ref _generation);
             SetState(ConnectionState.Connecting, gen);   // at once, so State never reads Stopped after Start
             _thread = new Thread(() => Run(gen)) { IsBackground = true, Name = "fip-bridge websocket" };
@@ -143,7 +145,7 @@ namespace FipBridge
                 ws.SendClose(1000, "bye");
                 ws.Abort();   // the receive thread's blocked read ends now
             }
-            _wake.Set();
+            _stopSignal.Set();
             var clock = System.Diagnostics.Stopwatch.StartNew();
             _thread.Join(timeoutMs);
             _watchdog.Join(Math.Max(0, timeoutMs - (int)clock.ElapsedMilliseconds));
@@ -208,7 +210,7 @@ namespace FipBridge
                 SetState(ConnectionState.WaitingToReconnect, gen);
                 double delay;
                 lock (_random) delay = Backoff.Delay(attempt++, _random.NextDouble());
-                _wake.WaitOne(TimeSpan.FromSeconds(delay));
+                _stopSignal.WaitOne(TimeSpan.FromSeconds(delay));
             }
             SetState(ConnectionState.Stopped, gen);
         }
@@ -250,7 +252,7 @@ namespace FipBridge
             const int stepMs = 250;
             while (!_stopping && Current(gen))
             {
-                Thread.Sleep(stepMs);
+                if (_stopSignal.WaitOne(stepMs)) continue;   // Stop: the loop condition ends it
                 RawWebSocket ws = _ws;
                 if (ws == null || _state != ConnectionState.Connected) { sinceBeat = double.MaxValue; continue; }
                 double timeout = LivenessTimeoutSeconds;

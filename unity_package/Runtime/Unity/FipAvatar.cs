@@ -100,7 +100,7 @@ namespace FipBridge.Unity
         public int LastFlags { get { return _driver == null ? 0 : _driver.LastFlags; } }
 
         /// <summary>Drive this avatar from a buffer of your own instead of the connection: poses
-        /// received over the game's network (PoseNetworkReceiver), a replay. restOffsets: the
+        /// received over the game's network (PoseReceiver.Buffer), a replay. restOffsets: the
         /// performer's skeleton (Unity convention) or null. SetSource(null, null) goes back to
         /// the connection.</summary>
         public void SetSource(PerformerBuffer buffer, Vec3[] restOffsets)
@@ -109,8 +109,9 @@ namespace FipBridge.Unity
             _sourceOffsets = restOffsets;
         }
 
-        /// <summary>The time step smoothing and blending use this frame: unscaled unless told otherwise, as
-        /// Time.deltaTime is 0 while the game is paused and the filter would freeze the avatar.</summary>
+        /// <summary>The time step smoothing and blending use this frame: unscaled unless told
+        /// otherwise, as Time.deltaTime is 0 while the game is paused and the filter would freeze
+        /// the avatar.</summary>
         public float SmoothingDeltaTime { get { return useUnscaledTime ? Time.unscaledDeltaTime : Time.deltaTime; } }
 
         public static bool[] DefaultMask()
