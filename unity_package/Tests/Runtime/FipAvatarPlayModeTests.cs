@@ -61,6 +61,7 @@ namespace FipBridge.Unity.Tests
             Assert.That(avatar.isValid && avatar.isHuman, Is.True, "AvatarBuilder made no Humanoid");
             var animator = root.AddComponent<Animator>();
             animator.avatar = avatar;
+            animator.Rebind();   // bind the new Avatar to the hierarchy now
             var a = root.AddComponent<FipAvatar>();
             a.restPose = RestPoseSource.AvatarTPose;
             a.blendSeconds = 0.1f;

@@ -265,7 +265,9 @@ namespace FipBridge.Tests
                 client.Session.FrameReceived += f => Interlocked.Increment(ref frames);
                 client.Start();
                 WaitFor(() => Interlocked.Read(ref frames) >= 10, 60, "frames");
+                var pausing = Stopwatch.StartNew();
                 client.Pause();
+                Assert.That(pausing.Elapsed.TotalSeconds, Is.LessThan(0.2), "Pause (OnApplicationPause) must not hold the main thread");
                 Assert.That(client.State, Is.EqualTo(ConnectionState.Stopped));
                 Assert.That(client.Paused, Is.True);
                 long atPause = Interlocked.Read(ref frames);

@@ -183,6 +183,7 @@ namespace UnityEngine
         public bool isHuman { get { return humanBonesForTests.Count > 0; } }
         public Avatar avatar { get; set; }
         public RuntimeAnimatorController runtimeAnimatorController { get; set; }
+        public void Rebind() { }
         public Transform GetBoneTransform(HumanBodyBones humanBoneId)
         {
             Transform t;
