@@ -108,10 +108,13 @@ namespace FipBridge.Tests
 
                 // 1. Frozen (TCP stays up, nothing arrives): stale, then blended back to the Animator.
                 server.Signal("STOP");
-                double frozen, blendedOut;
+                double frozen, blendedOut, afterLastFrame;
                 try
                 {
                     frozen = game.Until(() => !game.Driver.Receiving, 5, "Receiving false after SIGSTOP");
+                    // The timeout runs from the last frame's arrival (frames in flight at SIGSTOP still come).
+                    PerformerBuffer buf = client.Session.Buffer(client.Session.PerformerIdAt(0));
+                    afterLastFrame = FipClient.Now - buf.LastArrivalS;
                     blendedOut = game.Until(() => game.Driver.Weight <= 0, 5, "the blend back to the Animator");
                     Assert.That(game.FromAnimatorDeg(), Is.LessThan(1e-4), "the Animator's pose (to rounding)");
                     Assert.That(client.State, Is.EqualTo(ConnectionState.Connected), "stale long before the 3 s liveness watchdog");
@@ -138,9 +141,10 @@ namespace FipBridge.Tests
                 server.Start();
                 double listening = restart.Elapsed.TotalSeconds;
                 double back = game.Until(() => game.Driver.Receiving && game.Driver.Weight >= 1, 30, "the stream after the restart");
-                Console.WriteLine("liveness: stale timeout {0} s: SIGSTOP -> Receiving false {1:F3} s, blended to the Animator {2:F3} s later; SIGCONT -> streaming {3:F3} s; SIGKILL -> Receiving false {4:F3} s; restart listening after {5:F1} s, streaming {6:F2} s after that",
-                    stale, frozen, blendedOut, resumed, killed, listening, back);
-                Assert.That(frozen, Is.LessThanOrEqualTo(stale + 0.1), "stale noticed late after SIGSTOP");
+                Console.WriteLine("liveness: stale timeout {0} s: SIGSTOP -> Receiving false {1:F3} s ({7:F3} s after the last frame), blended to the Animator {2:F3} s later; SIGCONT -> streaming {3:F3} s; SIGKILL -> Receiving false {4:F3} s; restart listening after {5:F1} s, streaming {6:F2} s after that",
+                    stale, frozen, blendedOut, resumed, killed, listening, back, afterLastFrame);
+                Assert.That(afterLastFrame, Is.InRange(stale, stale + 0.05), "Receiving false the game frame after the timeout");
+                Assert.That(frozen, Is.LessThanOrEqualTo(stale + 0.25), "stale noticed late after SIGSTOP");
                 Assert.That(frozen, Is.GreaterThanOrEqualTo(stale - 0.1), "stale before the timeout: was the server stopped?");
                 Assert.That(blendedOut, Is.InRange(0.15, 0.3), "the 0.2 s blend");
                 Assert.That(killed, Is.LessThanOrEqualTo(stale + 0.1), "stale noticed late after SIGKILL");
