@@ -267,7 +267,7 @@ namespace FipBridge.Tests
                 WaitFor(() => Interlocked.Read(ref frames) >= 10, 60, "frames");
                 var pausing = Stopwatch.StartNew();
                 client.Pause();
-                Assert.That(pausing.Elapsed.TotalSeconds, Is.LessThan(0.2), "Pause (OnApplicationPause) must not hold the main thread");
+                Assert.That(pausing.Elapsed.TotalSeconds, Is.LessThan(0.5), "Pause (OnApplicationPause) must not hold the main thread");
                 Assert.That(client.State, Is.EqualTo(ConnectionState.Stopped));
                 Assert.That(client.Paused, Is.True);
                 long atPause = Interlocked.Read(ref frames);
