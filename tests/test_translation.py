@@ -243,3 +243,128 @@ def test_a_trained_models_predictions_drive_the_evaluation(tmp_path):
     assert joints.shape == (len(seq["joint_pos"]), 19, 3) and root.shape[1:] == (3, 3)
     r = evaluate_translation(tmp_path / "ds", "test", predict=predict)
     assert r["sequences"] == 1 and np.isfinite(r["drift_final_per_m"])
+
+
+# -- ContactTranslator: the shanks' stillness and the pelvis through flight -----------------
+
+from fip_bridge.motion.translation import ContactTranslator  # noqa: E402
+
+
+def _sensors(world, spin=None):
+    """Synthetic sensors of a world-coordinate clip: shank and pelvis gravity-free
+    accelerations (second differences) and shank quaternions turning at ``spin`` (F, 2)
+    rad/s about x (zero: still)."""
+    acc = np.gradient(np.gradient(world, axis=0), axis=0) * FPS ** 2
+    n = len(world)
+    angle = np.zeros((n, 2)) if spin is None else np.cumsum(spin, axis=0) / FPS
+    quat = np.stack((np.cos(angle / 2), np.sin(angle / 2), 0 * angle, 0 * angle), -1)
+    return acc[:, [7, 8]], quat, acc[:, 0]
+
+
+def run_contact(tr, world, rot, spin=None):
+    joints = root_frame(world, rot)[:, list(POSITION_JOINTS)]
+    shank_acc, quat, pelvis = _sensors(world, spin)
+    path, feet = [], []
+    for i in range(len(world)):
+        path.append(tr.step(joints[i], rot[i], shank_acc[i], shank_quat=quat[i], pelvis_acc=pelvis[i]))
+        feet.append(tr.feet.copy())
+    return np.array(path), np.array(feet)
+
+
+def run_with_flights(strides=12, speed=3.0, stance=15, flight=9, lift=0.12, ramp_s=1.0):
+    """A run in +z, speeding up from rest to ``speed`` over ``ramp_s`` (a run starts from a
+    stand): each foot is planted for ``stance`` frames (the root passing over it), then
+    airborne (swinging forward to its next footfall) while the root flies ``flight`` frames
+    ballistically (the pelvis reads -g), lands, and the other foot stands. Returns (world
+    joints (F, 24, 3), root rotations, planted (F, 2), shank spin (F, 2) rad/s)."""
+    half = stance + flight
+    n = strides * half + stance
+    t = np.arange(n)
+    v = speed * np.minimum(1.0, t / (ramp_s * FPS))
+    root = np.zeros((n, 3))
+    root[:, 2] = np.concatenate(([0.0], np.cumsum(v[1:]) / FPS))
+    root[:, 1] = PELVIS_Y
+    phase = t % half
+    air = phase >= stance
+    tau = (phase - stance) / FPS
+    vy0 = 9.81 * flight / FPS / 2
+    root[air, 1] += vy0 * tau[air] - 0.5 * 9.81 * tau[air] ** 2
+    world = np.repeat(REST[None] - REST[0], n, axis=0) + root[:, None]
+    planted, spin = np.zeros((n, 2), bool), np.zeros((n, 2))
+    for foot, j in ((0, 7), (1, 8)):
+        starts = list(range(foot * half, n, 2 * half))
+        spots = [root[min(s + stance // 2, n - 1), 2] for s in starts]   # its footfalls
+        x = REST[j, 0]
+        prev_end, prev_off = 0, 0.0   # before its first footfall: from beside the root
+        for s, z in zip(starts + [n], spots + [None]):
+            for i in range(prev_end, min(s, n)):          # airborne until this footfall
+                u = (i - prev_end) / max(1, s - prev_end)
+                nxt = prev_off if z is None else z - root[min(s, n - 1), 2]
+                off = prev_off + (nxt - prev_off) * (0.5 - 0.5 * math.cos(math.pi * u))
+                world[i, j] = root[i] + [x, ANKLE_Y - PELVIS_Y + lift * math.sin(math.pi * u), off]
+                spin[i, foot] = 6.0
+            if z is None:
+                break
+            e = min(s + stance, n)
+            world[s:e, j] = [x, ANKLE_Y, z]
+            planted[s:e, foot] = True
+            prev_end, prev_off = e, z - root[e - 1, 2]
+    for hip, knee, ankle in ((1, 4, 7), (2, 5, 8)):
+        world[:, knee] = 0.5 * (world[:, hip] + world[:, ankle])
+    return world, np.repeat(np.eye(3)[None], n, 0), planted, spin
+
+
+def test_contact_planted_foot_does_not_skate_while_walking():
+    world, rot, dist = walk(steps=10, heading=0.7, seed=2)
+    true = world[-1, 0] - world[0, 0]
+    feet_w = world[:, [7, 8]]
+    planted = np.linalg.norm(np.diff(feet_w, axis=0), axis=-1) < 1e-9   # (F-1, 2)
+    path, feet = run_contact(ContactTranslator(REST), world, rot)
+    speed = np.linalg.norm(np.diff(feet, axis=0)[..., [0, 2]], axis=-1) * FPS
+    assert planted.sum() > 0.4 * planted.size
+    assert speed[planted].mean() < 0.005, speed[planted].mean()   # m/s: no skating
+    assert np.hypot(*(path[-1] - path[0] - true)[[0, 2]]) < 0.03 * dist
+
+
+def test_contact_carries_the_root_through_flight_phases():
+    """A run whose flights the gait step cannot see (the feet, rigid to the root, look
+    planted): the pelvis's free fall carries the root on, at the stance velocity."""
+    world, rot, planted, spin = run_with_flights()
+    true = world[:, 0] - world[0, 0]
+    flying = ~planted.any(1)
+    assert flying.sum() > 100
+    path, feet = run_contact(ContactTranslator(REST), world, rot, spin)
+    moved = path - path[0]
+    gait = run(GaitTranslator(REST), world, rot)
+    gait = gait - gait[0]
+    fly = flying[1:]
+    # in the air the root keeps going forward (the gait step stops or slides back)
+    assert np.median(np.diff(moved[:, 2])[fly]) * FPS > 1.0
+    assert np.median(np.diff(gait[:, 2])[fly]) * FPS < 0.5
+    assert moved[-1, 2] > 1.5 * gait[-1, 2] and moved[-1, 2] < 1.05 * true[-1, 2]
+    # the planted foot stays put (median: the transitions slip)
+    fs = np.linalg.norm(np.diff(feet, axis=0)[..., [0, 2]], axis=-1) * FPS
+    both = planted[1:] & planted[:-1]
+    assert np.median(fs[both]) < 0.02
+
+
+def test_contact_standing_with_a_noisy_pelvis_does_not_drift():
+    """20 s standing on jittery poses and noisy sensors: no flight is read into the pelvis
+    noise, and the root stays where the gait step keeps it."""
+    n = 1200
+    rot = np.eye(3)
+    rest_rf = (REST - REST[0])[list(POSITION_JOINTS)]
+    q = np.tile([1.0, 0, 0, 0], (2, 1))
+    out = {}
+    for cls in (GaitTranslator, ContactTranslator):
+        tr = cls(REST)
+        rng = np.random.default_rng(4)
+        flights = []
+        for i in range(n):
+            tr.step(rest_rf + rng.normal(0, 0.002, rest_rf.shape), rot, rng.normal(0, 0.3, (2, 3)),
+                    shank_quat=q, pelvis_acc=rng.normal(0, 1.0, 3))
+            flights.append(getattr(tr, "flight", 0.0))
+        out[cls] = np.hypot(tr.position[0], tr.position[2])
+        assert tr.feet[:, 1].min() == pytest.approx(tr.ankle_height, abs=5e-3)
+        assert max(flights) < 0.1
+    assert out[ContactTranslator] < 0.03 and out[ContactTranslator] <= out[GaitTranslator] + 1e-3, out
