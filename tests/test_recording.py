@@ -82,10 +82,13 @@ def test_fuzzed_records_never_raise_anything_else(tmp_path_factory, data):
 
 
 @pytest.mark.slow
-def test_live_session_replays_offline_bit_for_bit(tmp_path, ckpt):
+@pytest.mark.parametrize("translation", [None, "contact"])
+def test_live_session_replays_offline_bit_for_bit(tmp_path, ckpt, translation):
     """A server fed by the replay input, calibrated over the WebSocket mid-run: re-running
-    its recording through a fresh engine gives every recorded output exactly."""
-    cfg = config(inputs=[{"type": "replay", "name": "replay", "path": str(DEMO_PATH)}])
+    its recording through a fresh engine gives every recorded output exactly (with the
+    contact translation on: its root positions too, the method read from the header)."""
+    cfg = config(inputs=[{"type": "replay", "name": "replay", "path": str(DEMO_PATH)}],
+                 translation=translation is not None, translation_method=translation or "gait")
     path = tmp_path / "live.fiprec"
 
     async def main():
@@ -109,6 +112,13 @@ def test_live_session_replays_offline_bit_for_bit(tmp_path, ckpt):
     for a, b in zip(recorded, replayed):
         assert (a["performer"], a["seq"], a["t_us"], a["flags"]) == (b.performer, b.seq, b.t_us, b.flags)
         assert a["local_quats"].tobytes() == b.local_quats.astype("<f4").tobytes()
+        if translation:
+            assert a["root_position"].tobytes() == b.root_position.astype("<f4").tobytes()
+    if translation:
+        assert rec.read_header(path)["translation"] == translation
+        roots = np.array([r["root_position"] for r in recorded])
+        assert np.isfinite(roots).all() and np.ptp(roots, axis=0).max() > 0  # it moved
+        return
     assert any(r["flags"] == 0 for r in recorded)  # calibrated by the end
 
     # export of the reconstruction: BVH that the project's own importer reads back

@@ -276,11 +276,24 @@ measurements = { sex = 1, height = 1.64, arm = 0.5, leg = 0.8 }
     assert ServerConfig().performers[0].site_of("serial", "pelvis") == 5
 
 
-def test_translation_gives_a_finite_root_position():
-    e = Engine(performers(1), FIPStream(model()), translation=True)
+@pytest.mark.parametrize("method", [True, "gait", "contact"])
+def test_translation_gives_a_finite_root_position(method):
+    e = Engine(performers(1), FIPStream(model()), translation=method)
+    assert e.translation and e.translation_method == ("gait" if method is True else method)
+    cls = type(e.performers[0].translator).__name__
+    assert cls == ("ContactTranslator" if method == "contact" else "GaitTranslator")
     for k in range(20):
         e.ingest(samples(0, k), k / 60)
         (pose,) = e.step(k / 60)
         assert pose.flags & P.TRANSLATION and pose.root_position.shape == (3,)
         assert np.isfinite(pose.root_position).all()
         assert np.allclose(pose.world_positions[0], pose.root_position)
+
+
+def test_translation_method_is_checked():
+    with pytest.raises(ValueError):
+        Engine(performers(1), FIPStream(model()), translation="teleport")
+    with pytest.raises(ConfigError):
+        from_dict({"server": {"translation": True, "translation_method": "teleport"}})
+    assert from_dict({"server": {"translation": True, "translation_method": "contact"}}
+                     ).translation_method == "contact"

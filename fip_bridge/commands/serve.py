@@ -20,7 +20,10 @@ def add_serve_arguments(p) -> None:
                    "https://show.example (repeatable; the server's own viewer and clients "
                    "without an Origin, such as Unity, are always accepted)")
     p.add_argument("--fps", type=float, help="model rate (default 60)")
-    p.add_argument("--translation", action="store_true", help="gait-based root translation")
+    p.add_argument("--translation", nargs="?", const=True, choices=("gait", "contact"),
+                   help="root translation: gait (the planted foot anchors the root) or contact "
+                   "(also the shanks' stillness and the pelvis's acceleration through flight "
+                   "phases); bare: the config's translation_method (default gait)")
     p.add_argument("--calibration-dir", help="where calibrations are saved and reloaded "
                    "(default ~/.fip-bridge/calibration; '' to keep none)")
     p.add_argument("--input", action="append", metavar="TYPE[:key=value,...]",

@@ -56,7 +56,8 @@ class Server(InputsOutputs, WebSocketEndpoint):
         self.cfg, self.clock = cfg, clock
         self.calibrations = CalibrationFiles(calibration_dir if calibration_dir is not None
                                              else cfg.calibration_dir)
-        self.engine = Engine(cfg.performers, stream, cfg.fps, cfg.stale_after, cfg.translation,
+        self.engine = Engine(cfg.performers, stream, cfg.fps, cfg.stale_after,
+                             cfg.translation and cfg.translation_method,
                              self.calibrations.load(p.id for p in cfg.performers))
         self.clients: set[Client] = set()
         self.recording_path = recording

@@ -63,6 +63,8 @@ def add_arguments(p) -> None:
     p.add_argument("--recv-buffer", type=int, metavar="BYTES",
                    help="the UDP input's recv_buffer (default: the input's own, 1 MiB); each "
                    "row reports the datagrams the kernel dropped")
+    p.add_argument("--translation", choices=("gait", "contact"), default=None,
+                   help="run the server with root translation (its stage's time in the table)")
     p.add_argument("--json", action="store_true")
 
 
@@ -88,9 +90,11 @@ def _checkpoint(arg: str, tmp: Path) -> tuple[str, str]:
 
 
 def _config(n: int, ws_port: int, udp_port: int, path: Path, keep_warm: bool = True,
-            recv_buffer: int | None = None) -> None:
+            recv_buffer: int | None = None, translation: str | None = None) -> None:
     lines = ["[server]", 'host = "127.0.0.1"', f"port = {ws_port}", 'calibration_dir = ""',
-             f"keep_warm = {str(keep_warm).lower()}", "",
+             f"keep_warm = {str(keep_warm).lower()}"]
+    lines += ["translation = true", f'translation_method = "{translation}"'] if translation else []
+    lines += ["",
              "[[input]]", 'type = "udp"', 'name = "udp"', f"port = {udp_port}"]
     lines += [f"recv_buffer = {recv_buffer}", ""] if recv_buffer else [""]
     for i in range(n):
@@ -119,12 +123,12 @@ def _stalled_client(port: int) -> socket.socket:
 
 async def _measure(n: int, ckpt: str, seconds: float, threads: int | str, tmp: Path,
                    runner: str = "auto", stalled: bool = False, keep_warm: bool = True,
-                   recv_buffer: int | None = None) -> dict:
+                   recv_buffer: int | None = None, translation: str | None = None) -> dict:
     from websockets.asyncio.client import connect
     import msgpack
     ws_port, udp_port = _free_port(), _free_port(socket.SOCK_DGRAM)
     cfg = tmp / f"bench{n}.toml"
-    _config(n, ws_port, udp_port, cfg, keep_warm, recv_buffer)
+    _config(n, ws_port, udp_port, cfg, keep_warm, recv_buffer, translation)
     profile = tmp / f"profile{n}.npz"
     env = dict(os.environ, FIP_BRIDGE_PROFILE=str(profile))
     proc = subprocess.Popen([sys.executable, "-m", "fip_bridge.cli", "serve", "--config", str(cfg),
@@ -257,7 +261,8 @@ def run(args) -> int:
         table, stalls = [], []
         for n in args.performers:
             row = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner,
-                                     recv_buffer=args.recv_buffer))
+                                     recv_buffer=args.recv_buffer,
+                                     translation=getattr(args, "translation", None)))
             table.append(row)
             if not args.json:
                 print(_row(row), flush=True)
@@ -271,7 +276,8 @@ def run(args) -> int:
             r = next((t for t in table if t["performers"] == n), None)
             if r is None:
                 r = asyncio.run(_measure(n, ckpt, args.seconds, args.threads, tmp, args.runner,
-                                     recv_buffer=args.recv_buffer))
+                                     recv_buffer=args.recv_buffer,
+                                     translation=getattr(args, "translation", None)))
                 if not args.json:
                     print(_row(r), flush=True)
             tried.append(r)

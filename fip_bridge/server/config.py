@@ -10,6 +10,7 @@ A file looks like::
     allow_origins = []          # web pages (besides the viewer) whose WebSockets are accepted
     fps = 60.0
     translation = false
+    translation_method = "gait"  # or "contact": shank stillness and pelvis flight (motion/translation.py)
     calibration_dir = "~/.fip-bridge/calibration"
 
     [[input]]                   # one per transport; `type` names a registry input
@@ -109,6 +110,7 @@ class ServerConfig:
     token: str | None = None
     fps: float = 60.0
     translation: bool = False
+    translation_method: str = "gait"      # motion.translation.TRANSLATORS
     calibration_dir: str = DEFAULT_CALIBRATION_DIR
     queue: int = 120                      # per-client send queue, messages
     stale_after: float = 0.1              # a site silent this long marks frames degraded
@@ -180,6 +182,7 @@ def check_server(cfg: ServerConfig, where: str = "[server].") -> ServerConfig:
          "token", "a string of at most 256 printable characters, no spaces")
     need(_number(cfg.fps, 1, 240), "fps", "a number 1..240")
     need(isinstance(cfg.translation, bool), "translation", "true or false")
+    need(cfg.translation_method in ("gait", "contact"), "translation_method", '"gait" or "contact"')
     need(isinstance(cfg.keep_warm, bool), "keep_warm", "true or false")
     need(isinstance(cfg.calibration_dir, str), "calibration_dir", "a path string ('' for none)")
     need(isinstance(cfg.queue, int) and not isinstance(cfg.queue, bool)
@@ -214,7 +217,7 @@ def from_dict(data: dict) -> ServerConfig:
     srv = data.get("server", {})
     if not isinstance(srv, dict):
         raise ConfigError("[server]: expected a table")
-    known = {"host", "port", "token", "fps", "translation", "calibration_dir", "queue",
+    known = {"host", "port", "token", "fps", "translation", "translation_method", "calibration_dir", "queue",
              "stale_after", "allow_origins", "keep_warm"}
     extra = set(srv) - known
     if extra:
@@ -268,8 +271,12 @@ def apply_overrides(cfg: ServerConfig, args) -> ServerConfig:
             setattr(cfg, flag, v)
     cfg.allow_origins = cfg.allow_origins + list(getattr(args, "allow_origin", None) or [])
     check_server(cfg, "--")
-    if getattr(args, "translation", False):
+    tr = getattr(args, "translation", False)
+    if tr:
         cfg.translation = True
+        if isinstance(tr, str):   # serve --translation contact
+            cfg.translation_method = tr
+            check_server(cfg, "--")
     for spec in getattr(args, "input", None) or []:
         cfg.inputs.append(_endpoint(parse_spec(spec), "--input", len(cfg.inputs)))
     for spec in getattr(args, "output", None) or []:

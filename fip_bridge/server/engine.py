@@ -39,7 +39,7 @@ from ..body.joints import NUM_JOINTS
 from ..body.joints import SENSOR_SITES as _SITES
 from ..body.kinematics import joint_positions_np, rest_offsets
 from ..body.shapes import default_table
-from ..motion.translation import GaitTranslator
+from ..motion.translation import TRANSLATORS
 from ..outputs import pose as P
 from ..outputs.pose import PerformerInfo, PerformerPose
 from ..outputs.protocol import Calibrate, SetMeasurements, SiteStatus, YawReset
@@ -65,7 +65,8 @@ class Performer:
     """One performer's run-time state (the engine's row ``index`` of the batch)."""
 
     def __init__(self, cfg: PerformerConfig, index: int, rows: SiteRows, offsets: np.ndarray,
-                 stale_after: float, calibration: Calibration | None, translation: bool, fps: float):
+                 stale_after: float, calibration: Calibration | None, translation: str | None,
+                 fps: float):
         self.cfg, self.index = cfg, index
         self.assembler = FrameAssembler(stale_after=stale_after, rows=rows)
         self.calibrator = Calibrator()
@@ -88,7 +89,7 @@ class Performer:
         self.offsets[:] = rest_offsets(self.rest).numpy()
         self.needs_reset = True
         if self.translation:
-            self.translator = GaitTranslator(rest=self.rest.numpy(), fps=self.fps)
+            self.translator = TRANSLATORS[self.translation](rest=self.rest.numpy(), fps=self.fps)
 
     def initial_pose(self) -> torch.Tensor:
         pose = self.calibration.pose if self.calibration is not None else "tpose"
@@ -102,20 +103,25 @@ class Performer:
 
 class Engine:
     def __init__(self, performers: list[PerformerConfig], stream, fps: float = 60.0,
-                 stale_after: float = 0.1, translation: bool = False,
+                 stale_after: float = 0.1, translation: bool | str = False,
                  calibrations: dict[int, Calibration] | None = None):
+        """``translation``: False (off), True or "gait" (the gait step: what recordings made
+        before the method choice mean by true), "contact" (``motion.translation``)."""
         cals = calibrations or {}
         self.stream = stream
         self._fused = hasattr(stream, "step_frame")   # a runner of the whole frame graph
         self.fps = float(fps)
         self.period = 1.0 / self.fps
-        self.translation = bool(translation)
+        method = "gait" if translation is True else translation or None
+        if method is not None and method not in TRANSLATORS:
+            raise ValueError(f"translation must be one of {sorted(TRANSLATORS)}, got {translation!r}")
+        self.translation, self.translation_method = method is not None, method
         n = len(performers)
         self.rows = SiteRows.batch(n)
         self.offsets = np.zeros((n, NUM_JOINTS, 3), np.float32)
         # own copies: live changes (set_measurements) never reach the caller's config
         self.performers = [Performer(replace(c, measurements=dict(c.measurements)), i, self.rows[i],
-                                     self.offsets[i], stale_after, cals.get(c.id), translation, fps)
+                                     self.offsets[i], stale_after, cals.get(c.id), method, fps)
                            for i, c in enumerate(performers)]
         self.by_id = {p.cfg.id: p for p in self.performers}
         self._route: dict[tuple[str, str], tuple[Performer, int] | None] = {}
@@ -238,7 +244,7 @@ class Engine:
             self._restart_rows()
             out = self.stream.step_frame(ori_q, acc, self._w, self._s, self._o, self.offsets)
             prof.mark("model")
-            root = self._translate(out["joint_positions"], out["acc_world"], out["root_ori"])
+            root = self._translate(out["joint_positions"], out["acc_world"], out["root_ori"], ori_q)
             prof.mark("translation")
             lq, gq, pos = out["local_quats"], out["global_quats"], out["positions"] + root[:, None]
             good = out["good"] & np.isfinite(root).all(-1)
@@ -252,7 +258,7 @@ class Engine:
             out = self.stream.step(*args)
             prof.mark("model")
             joints = out["joint_positions"].numpy() if self.translation else None
-            root = self._translate(joints, acc, root_ori)
+            root = self._translate(joints, acc, root_ori, ori_q)
             prof.mark("translation")
             lq, gq, pos, good = F.kinematics(root_ori, out["global_rotations"].numpy(),
                                              out["local_rotations"].numpy(), root, self.offsets)
@@ -324,15 +330,17 @@ class Engine:
             if p.translator is not None:
                 p.translator.reset()
 
-    def _translate(self, joints, acc: np.ndarray, root_ori: np.ndarray) -> np.ndarray:
-        """Each performer's root position: the rest pelvis, or the gait translator's (from
-        the model's ``joints (B, 19, 3)``)."""
+    def _translate(self, joints, acc: np.ndarray, root_ori: np.ndarray, ori_q) -> np.ndarray:
+        """Each performer's root position: the rest pelvis, or its translator's (from the
+        model's ``joints (B, 19, 3)``, the calibrated accelerations, the raw shank
+        quaternions: their angular rate is the same in any calibration)."""
         root = self.offsets[:, 0].copy()
         if self.translation:
             for p in self.performers:
                 if p.active:
                     i = p.index
-                    root[i] = p.translator.step(joints[i], root_ori[i], acc[i, 2:4])
+                    root[i] = p.translator.step(joints[i], root_ori[i], acc[i, 2:4],
+                                                shank_quat=ori_q[i, 2:4], pelvis_acc=acc[i, 5])
         return root
 
     def _poses(self, now, lq, gq, pos, good, state) -> list[PerformerPose]:

@@ -24,9 +24,17 @@ def offline_engine(path: str | Path, stream):
                  for p in h["performers"]]
         cals = {int(k): Calibration.from_json(v) for k, v in h.get("calibrations", {}).items()}
         return Engine(perfs, stream, float(h["fps"]), float(h["stale_after"]),
-                      bool(h["translation"]), cals)
+                      _translation(h["translation"]), cals)
     except (KeyError, TypeError, ValueError) as e:
         raise RecordingError(f"{path}: the header cannot rebuild its engine ({e})") from None
+
+
+def _translation(v):
+    """The header's translation: false, true (recordings from before the method choice:
+    the gait step) or a method name; anything else cannot rebuild the engine."""
+    if isinstance(v, (bool, str)):
+        return v
+    raise ValueError(f"translation {v!r}")
 
 
 def run_offline(path: str | Path, engine) -> list:

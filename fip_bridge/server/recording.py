@@ -175,7 +175,7 @@ def engine_header(engine, cfg) -> dict:
     infos = {i.id: i for i in engine.infos()}
     return {
         "fps": cfg.fps, "source": "serve", "stale_after": cfg.stale_after,
-        "translation": cfg.translation,
+        "translation": engine.translation_method or False,   # a method name, or false
         "performers": [{"id": p.cfg.id, "name": p.cfg.name, "measurements": list(infos[p.cfg.id].measurements),
                         "rest_offsets": infos[p.cfg.id].rest_offsets.tolist(),
                         "body": dict(p.cfg.measurements),
