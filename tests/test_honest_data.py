@@ -119,6 +119,7 @@ def built(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_a_built_dataset_keeps_each_performer_in_one_split(built):
     manifest = read_manifest(built)
     assert manifest["mirror"] is True and manifest["acc_smoothing"] == [1, 4]
@@ -145,6 +146,7 @@ def _split_with_short_clip(built) -> WindowData:
     raise AssertionError("no split holds the short clip")
 
 
+@pytest.mark.slow
 def test_windows_balance_families_and_use_short_clips(built):
     data = _split_with_short_clip(built)
     assert abs(float(data.weights.sum()) - 1) < 1e-9
@@ -161,6 +163,7 @@ def test_windows_balance_families_and_use_short_clips(built):
             parse_weights(bad)
 
 
+@pytest.mark.slow
 def test_family_weights_set_the_draw_shares(built):
     data = WindowData(built, "train", family_weights={})
     data.families = ["a" if i % 3 == 0 else "b" for i in range(len(data.families))]
@@ -168,6 +171,7 @@ def test_family_weights_set_the_draw_shares(built):
     assert data.family_shares() == {"a": 0.8, "b": 0.2}
 
 
+@pytest.mark.slow
 def test_windows_carry_the_root_sensor_for_the_peer(built):
     """The TransPose peer's root sensor in a window is the stored sensors' (acceleration in
     the root frame, rotation in the world), and speed augmentation scales its acceleration
@@ -187,6 +191,7 @@ def test_windows_carry_the_root_sensor_for_the_peer(built):
     assert torch.allclose(fast["x"][0, :, :, :3], 4 * data.x[0:10:2, :, :3], atol=1e-5)
 
 
+@pytest.mark.slow
 def test_realistic_sensors_differ_from_the_smoothed_ones(built):
     from fip_bridge.train.dataset import resynthesize
     seq = next(iter_sequences(built, "train"))

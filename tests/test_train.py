@@ -31,6 +31,7 @@ def dataset(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_targets_are_in_the_root_frame(dataset):
     data = WindowData(dataset, "train")
     assert data.x.shape[1:] == (5, 12) and data.pos.shape[1:] == (19, 3)
@@ -41,6 +42,7 @@ def test_targets_are_in_the_root_frame(dataset):
     assert torch.equal(w["initial_pose"].flatten(-2), w["rot"][:, 0])
 
 
+@pytest.mark.slow
 def test_speed_augmentation_resamples_the_clip(dataset):
     """A window at speed s reads the clip at frames off + s k: at s = 1 it is the plain
     window, at s = 2 every other stored frame with root-relative accelerations x 4."""
