@@ -17,8 +17,9 @@ from motion_fixtures import MOCAP
 def test_default_model_is_shipped_small_and_plain():
     assert DEFAULT_CHECKPOINT.stat().st_size < 15e6
     blob = torch.load(DEFAULT_CHECKPOINT, weights_only=True)  # no pickled code inside
-    assert blob["extra"]["training"]["epochs_done"] == 1.0   # the last of nine stages
-    assert [s["steps"] for s in blob["extra"]["lineage"]] == [1160, 464] + [412] * 7
+    # trained on the canonical labels (motion/canonical.py), which the evaluation now uses
+    assert blob["extra"]["labels"] == "canonical"
+    assert blob["extra"]["lineage"][-1]["labels"] == "canonical"
     assert blob["model_config"]["shape_fusion"] == "concat"
     model, config, _ = load_default()
     assert isinstance(model, FIP) and not model.training and config["ablation"] == "none"
@@ -37,6 +38,6 @@ def test_default_model_matches_the_model_cards_quick_check(runner, tol):
     assert r.returncode == 0, r.stderr[-2000:]
     got = json.loads(r.stdout)
     assert got["frames"] == 11330 and got["sequences"] == 14 and got["runner"] == runner
-    card = {"SIP": 12.50, "Ang": 8.78, "Aang": 6.84, "Pos": 5.05, "Jitter": 1.87}
+    card = {"SIP": 15.59, "Ang": 9.81, "Aang": 7.62, "Pos": 6.35, "Jitter": 2.00}
     for k, v in card.items():
         assert abs(got[k] - v) < tol, (k, got[k], v)
