@@ -185,3 +185,17 @@ def test_motion_agree_reports_a_missing_file_in_one_line(tmp_path):
     r = _cli("motion", "agree", tmp_path / "nope.bvh", tmp_path / "nope2.bvh")
     assert r.returncode == 2
     assert r.stderr.strip() == f"fip-bridge: error: {tmp_path / 'nope.bvh'}: no such motion file"
+
+
+def test_a_clip_too_short_for_any_rule_still_gets_finite_frames():
+    """Three frames: every rule lacks weight and falls back, and the fallbacks fit however
+    few frames there are (no uninitialised constant reaches the labels)."""
+    from fip_bridge.motion.canonical import canonical_frames
+    from fip_bridge.motion.retarget import canonical_tpose
+    canon = canonical_tpose()
+    a, fallback = canonical_frames(torch.eye(3, dtype=torch.float64).expand(3, 24, 3, 3),
+                                   canon.expand(3, 24, 3).clone(), canon)
+    assert torch.isfinite(a).all() and "pelvis" in fallback
+    assert torch.allclose(a @ a.transpose(-1, -2), torch.eye(3, dtype=torch.float64).expand(24, 3, 3),
+                          atol=1e-9)
+    assert torch.allclose(a, torch.eye(3, dtype=torch.float64).expand(24, 3, 3), atol=1e-6)

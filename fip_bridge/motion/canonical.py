@@ -98,9 +98,9 @@ def canonical_frames(glob_rs: Tensor, p: Tensor, canon: Tensor) -> tuple[Tensor,
     upright = uprightness(p)
     have = ~torch.isnan(p).any(-1).any(0)      # (24,) the rig has this point
 
-    def fit(j: int, target: Tensor, w: Tensor) -> bool:
+    def fit(j: int, target: Tensor, w: Tensor, need: float = MIN_WEIGHT) -> bool:
         w = w.nan_to_num(0.0)
-        if float(w.sum()) < MIN_WEIGHT:
+        if float(w.sum()) < need:
             return False
         m = (w[:, None, None] * glob_rs[:, j].transpose(-1, -2) @ target.nan_to_num(0.0)).sum(0)
         a[j] = R.orthonormalize(m).transpose(-1, -2)
@@ -134,7 +134,7 @@ def canonical_frames(glob_rs: Tensor, p: Tensor, canon: Tensor) -> tuple[Tensor,
                 mid = (p[:, _IX["L_hip"]] + p[:, _IX["R_hip"]]) / 2
                 mid_c = (canon[_IX["L_hip"]] + canon[_IX["R_hip"]]) / 2
                 v, v_c = p[:, _IX["neck"]] - mid, (canon[_IX["neck"]] - mid_c).expand(T, 3)
-                fit(j, _two_axis(d, v, d_c, v_c), torch.ones(T, dtype=p.dtype))
+                fit(j, _two_axis(d, v, d_c, v_c), torch.ones(T, dtype=p.dtype), need=0.0)
                 fallback.append(J.JOINT_NAMES[j])
                 ok = True
         elif j in torso:
@@ -165,6 +165,6 @@ def canonical_frames(glob_rs: Tensor, p: Tensor, canon: Tensor) -> tuple[Tensor,
             target = _two_axis(d, gp @ ref, d_c, ref.expand(T, 3))
         else:
             target = gp
-        fit(j, target, torch.ones(T, dtype=p.dtype))
+        fit(j, target, torch.ones(T, dtype=p.dtype), need=0.0)   # however short the clip
         glob[:, j] = glob_rs[:, j] @ a[j].transpose(-1, -2)
     return a, fallback
