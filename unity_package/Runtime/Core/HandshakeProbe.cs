@@ -64,7 +64,7 @@ namespace FipBridge
             {
                 using (var socket = new Socket(address.AddressFamily, SocketType.Stream, ProtocolType.Tcp))
                 {
-                    connectError = Connect(socket, new IPEndPoint(address, uri.Port), ms);
+                    connectError = TcpConnect(socket, new IPEndPoint(address, uri.Port), ms);
                     if (connectError != SocketError.Success) continue;
                     return Ask(socket, uri, where, hasToken, ms);
                 }
@@ -128,8 +128,10 @@ namespace FipBridge
             return new ConnectDiagnosis { Failure = f, HttpStatus = status, Message = message };
         }
 
-        static SocketError Connect(Socket socket, EndPoint to, int ms)
+        /// <summary>A TCP connect within ``ms`` (the probe's and the client's own).</summary>
+        internal static SocketError TcpConnect(Socket socket, EndPoint to, int ms)
         {
+            if (ms <= 0) return SocketError.TimedOut;
             try
             {
                 IAsyncResult r = socket.BeginConnect(to, null, null);

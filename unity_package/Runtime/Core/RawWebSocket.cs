@@ -91,25 +91,12 @@ namespace FipBridge
             foreach (IPAddress address in addresses)
             {
                 var socket = new Socket(address.AddressFamily, SocketType.Stream, ProtocolType.Tcp) { NoDelay = true };
-                error = TcpConnect(socket, new IPEndPoint(address, uri.Port), ms - (int)clock.ElapsedMilliseconds);
+                error = HandshakeProbe.TcpConnect(socket, new IPEndPoint(address, uri.Port), ms - (int)clock.ElapsedMilliseconds);
                 if (error != SocketError.Success) { socket.Close(); continue; }
                 try { return Handshake(socket, uri, where, Math.Max(100, ms - (int)clock.ElapsedMilliseconds), buffers); }
                 catch (Exception) { socket.Close(); throw; }
             }
             throw new ConnectException(HandshakeProbe.FromSocketError(error, where, uri.Port, uri.Host));
-        }
-
-        static SocketError TcpConnect(Socket socket, EndPoint to, int ms)
-        {
-            if (ms <= 0) return SocketError.TimedOut;
-            try
-            {
-                IAsyncResult r = socket.BeginConnect(to, null, null);
-                if (!r.AsyncWaitHandle.WaitOne(ms)) return SocketError.TimedOut;
-                socket.EndConnect(r);
-                return SocketError.Success;
-            }
-            catch (SocketException e) { return e.SocketErrorCode; }
         }
 
         static RawWebSocket Handshake(Socket socket, Uri uri, string where, int ms, WebSocketBuffers buffers)
