@@ -92,7 +92,7 @@ def _rig_variants(tmp_path, local):
     for name, kw in rigs.items():
         f = tmp_path / f"{name}.bvh"
         write_smpl_bvh(f, local, fps=60, **kw)
-        clips[name] = load_clip(str(f), str(jmap), model_rate=False)
+        clips[name] = load_clip(str(f), str(jmap))
     return clips
 
 

@@ -154,7 +154,7 @@ def canonical_frames(glob_rs: Tensor, p: Tensor, canon: Tensor) -> tuple[Tensor,
             continue
         # the parent's frame: the joint's local twist (or, for leaves, its whole local
         # rotation) is zero on average over the clip
-        if j not in (7, 8, 20, 21, 10, 11, 22, 23):
+        if j not in J.IGNORED_JOINTS:   # ankles, wrists, leaves: the parent's frame is their rule
             fallback.append(J.JOINT_NAMES[j])
         gp = glob[:, par]
         if kids:

@@ -242,7 +242,8 @@ def retarget(src: SourceMotion, jmap: JointMap | None = None) -> tuple[Retargete
 def _upright_world(res: _Resolver, glob: Tensor, pos: Tensor, zero) -> tuple:
     """The motion turned so that the body's up (pelvis -> head over the clip, snapped to the
     nearest axis) is +Y; SMPL points are linear in the source's, so they turn too."""
-    up = (res.positions(glob, pos)[:, 15] - res.positions(glob, pos)[:, 0]).nanmean(0)
+    p = res.positions(glob, pos)
+    up = (p[:, 15] - p[:, 0]).nanmean(0)
     axes = torch.cat((torch.eye(3), -torch.eye(3))).double()
     w = R.rotation_between(axes[int((axes @ up.nan_to_num(0.0)).argmax())], _UP)
     return w @ glob, pos @ w.T, (w @ zero[0], zero[1] @ w.T)

@@ -2,11 +2,13 @@
 
 Labels belong to the body, not the rig: the same motion read from two files (CMU's ASF/AMC
 and its BVH conversion, or a user's rig against a reference export) must retarget to the
-same SMPL-24 rotations. Both files are retargeted and resampled to 60 Hz as the dataset
-builder does, aligned in time (the lag that best matches the pelvis's height and
-horizontal speed, both rig- and heading-free), and then A is scored as if it were a
-prediction of B with the evaluation's own metrics (``metrics.frame_errors``: SIP, Ang, Pos
-on B's rest skeleton), plus each joint's median local-rotation disagreement.
+same SMPL-24 rotations. Both files are retargeted as the dataset builder does (glitch frames
+trimmed), kept at their own rate when they share it (a 60 Hz subsample could leave them half
+a frame apart) or else resampled to 60 Hz, aligned in time (the lag that best matches the
+knees' and elbows' bend and the pelvis's height, all rig- and heading-free), and then A is
+scored as if it were a prediction of B with the evaluation's own metrics
+(``metrics.frame_errors``: SIP, Ang, Pos on B's rest skeleton), plus each joint's median
+local and root-frame global disagreement.
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ import torch
 
 from ..body import joints as J
 from ..body import kinematics as K
-from ..motion.clip import smpl_clip
 from ..motion.files import load_motions
 from ..motion.resample import resample, trim_glitches
 from ..motion.retarget import JointMap, Retargeted, retarget
@@ -26,9 +27,9 @@ from .metrics import Accumulator, angle_deg, frame_errors, root_fk
 MAX_LAG_S = 1.0   # exports of one take start within a second of each other
 
 
-def load_clip(path: str, joint_map: str | None = None, model_rate: bool = True) -> Retargeted:
-    """One file as an SMPL-24 clip, at 60 Hz as the dataset has it or (``model_rate``
-    False) at the file's own rate; an ``.amc`` brings the ``.asf`` of its folder."""
+def load_clip(path: str, joint_map: str | None = None) -> Retargeted:
+    """One file as an SMPL-24 clip at the file's own rate, glitch frames trimmed; an
+    ``.amc`` brings the ``.asf`` of its folder."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"{path}: no such motion file")
@@ -41,8 +42,6 @@ def load_clip(path: str, joint_map: str | None = None, model_rate: bool = True) 
     if src is None:
         raise ValueError(f"{path}: no motion could be read" + (f" ({errors[0]})" if errors else ""))
     jmap = JointMap.load(joint_map) if joint_map else None
-    if model_rate:
-        return smpl_clip(src, jmap)[0]
     return trim_glitches(retarget(src, jmap)[0])
 
 
@@ -93,13 +92,13 @@ def agree_clips(a: Retargeted, b: Retargeted) -> dict:
     joints = {J.JOINT_NAMES[j]: {"local_median_deg": round(float(local[j - 1]), 2),
                                  "global_median_deg": round(float(glob[j]), 2)}
               for j in range(1, J.NUM_JOINTS)}
-    return {"frames": n, "fps": b.fps, "lag_frames": k, "SIP": s["SIP"], "Ang": s["Ang"], "Pos": s["Pos"],
-            "joints": joints}
+    return {"frames": n, "fps": b.fps, "lag_frames": k, "SIP": s["SIP"], "Ang": s["Ang"],
+            "Pos": s["Pos"], "joints": joints}
 
 
 def agree(path_a: str, path_b: str, joint_map_a: str | None = None,
           joint_map_b: str | None = None) -> dict:
-    a, b = load_clip(path_a, joint_map_a, False), load_clip(path_b, joint_map_b, False)
+    a, b = load_clip(path_a, joint_map_a), load_clip(path_b, joint_map_b)
     if abs(a.fps - b.fps) > 1e-3:   # different rates meet at the model's
         a, b = resample(a), resample(b)
     out = agree_clips(a, b)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -44,9 +45,7 @@ def check_sources(sources, joint_map: str | None = None, limit: int | None = Non
                 {"name": used.name, "description": used.description, "rest": used.rest,
                  "joints": used.joints}, indent=1))
         c.setdefault("maps", set()).add(used.name)
-        for name in clip.meta.get("canonical_fallback", ()):
-            c.setdefault("fallback", {}).setdefault(name, 0)
-            c["fallback"][name] += 1
+        c.setdefault("fallback", Counter()).update(clip.meta.get("canonical_fallback", ()))
         n = clip.local_rot.shape[0]
         c["clips"] += 1
         c["frames"] += n
@@ -66,7 +65,7 @@ def check_sources(sources, joint_map: str | None = None, limit: int | None = Non
              "pos_max_mm": c["pos_max"] * 1000, "dir_mean_deg": w(c["dir"]),
              "dir_max_deg": c["dir_max"], "joint_maps": sorted(c.get("maps", ())),
              "subject_height_arm_leg_m": c["subjects"],
-             "canonical_fallback_clips": dict(sorted(c.get("fallback", {}).items()))}
+             "canonical_fallback_clips": dict(sorted(c["fallback"].items()))}
         report["corpora"][corpus] = r
         lines.append(f"{corpus:11s} {r['clips']:5d} clips {r['frames']:8d} frames  position "
                      f"mean {r['pos_mean_mm']:.4f} mm max {r['pos_max_mm']:.4f} mm  bone direction "
