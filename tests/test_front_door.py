@@ -13,6 +13,8 @@ import pytest
 
 from fip_bridge.server.demo_clip import DEMO_PATH
 
+from live_fixtures import free_port
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -20,12 +22,6 @@ def fip_bridge(*argv: str, cwd: Path, timeout: float = 180) -> subprocess.Comple
     env = {**os.environ, "HOME": str(cwd), "PYTHONUNBUFFERED": "1"}
     return subprocess.run([sys.executable, "-m", "fip_bridge.cli", *argv], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=timeout)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.mark.slow

@@ -20,7 +20,7 @@ from websockets.asyncio.client import connect
 from websockets.exceptions import InvalidStatus
 
 from fip_bridge.sensors.wire import fipudp, osc
-from live_fixtures import interrupt
+from live_fixtures import free_port, interrupt
 from server_fixtures import SITES, motion
 
 pytestmark = pytest.mark.slow   # every test here starts a server process
@@ -29,12 +29,6 @@ HOSTILE = b"#bundle\0" + bytes(8) + struct.pack(">i", -4)
 # python-osc logs "Could not identify content type" on the root logger for each of these
 GARBAGE = b"#bundle\0" + bytes(8) + struct.pack(">i", 4) + b"abcd"
 TOKEN = "hunter2-not-for-logs"
-
-
-def free_port(kind=socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_server(tmp_path, ckpt, toml: str):
